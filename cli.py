@@ -1,0 +1,69 @@
+"""The `lcdp` console script.
+
+Each subcommand lives in the module that owns the work and exposes two functions,
+``add_arguments(parser)`` and ``run(args) -> int | None``. Modules are imported only when their
+subcommand is used, so `lcdp --help` stays fast and needs neither torch nor Drake.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "datagen": ("lcdp.datagen.cli", "generate scripted expert demonstrations into a dataset"),
+    "teleop": ("lcdp.teleop.cli", "collect demonstrations by keyboard or gamepad in Meshcat"),
+    "train": ("lcdp.policy.train", "train a diffusion policy"),
+    "eval": ("lcdp.eval.cli", "evaluate a checkpoint (or the expert) in simulation"),
+    "report": ("lcdp.eval.report", "plot success against context length"),
+    "sweep": ("lcdp.eval.sweep", "train and evaluate a grid of policies"),
+    "quickstart": ("lcdp.eval.quickstart", "a small end-to-end run on a CPU"),
+    "deploy": ("lcdp.eval.deploy", "run a policy against Drake's LCM hardware drivers"),
+    "sim-robot": ("lcdp.eval.sim_robot", "the robot side in simulation, over LCM"),
+    "bench": ("lcdp.eval.bench", "benchmarks: simulation, training and policy speed"),
+}
+
+
+def _available(name: str) -> bool:
+    return importlib.util.find_spec(COMMANDS[name][0]) is not None
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lcdp",
+        description="Long-context diffusion policies in Drake.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="commands:\n"
+        + "\n".join(f"  {name:<11} {desc}" for name, (_, desc) in COMMANDS.items() if _available(name))
+        + "\n\nRun `lcdp COMMAND --help` for the options of one command.",
+    )
+    parser.add_argument("command", nargs="?", help="one of the commands below")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help") or argv[0].startswith("-"):
+        _top_parser().print_help()
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS or not _available(name):
+        known = ", ".join(n for n in COMMANDS if _available(n))
+        print(f"lcdp: unknown command {name!r} (known: {known})", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    parser = argparse.ArgumentParser(prog=f"lcdp {name}", description=COMMANDS[name][1])
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        code = module.run(args)
+    except KeyboardInterrupt:
+        print("\ninterrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,314 @@
+"""The lcdp dataset: one zarr group in zarr format 2, laid out as diffusion_policy's replay buffer.
+
+    data/overhead_image   uint8   T x H x W x 3   (all episodes concatenated along time)
+    data/wrist_image      uint8   T x H x W x 3
+    data/proprio          float32 T x P
+    data/action           float32 T x A
+    data/state            float32 T x S
+    meta/episode_ends     int64   E   cumulative exclusive ends
+    meta/episode_*        one entry per episode (mode, seed, source, outcome, mirror link, JSON info)
+
+Crash safety comes from the write order. An episode's frames are written first, then its
+metadata, and `meta/episode_ends` is extended last. Each zarr file write is atomic (write to a
+temporary file and rename), so a killed writer leaves at most a tail of frames and metadata past
+the last complete episode; readers ignore that tail and the next writer overwrites it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import zarr
+from numcodecs import Blosc
+
+FORMAT = "lcdp-dataset/1"
+IMAGE_KEYS = ("overhead_image", "wrist_image")
+LOWDIM_KEYS = ("proprio", "action", "state")
+SOURCES = ("scripted", "teleop", "mirror")
+
+_IMAGE_CHUNK_FRAMES = 32
+_LOWDIM_CHUNK_FRAMES = 4096
+_META_CHUNK = 4096
+_IMAGE_CODEC = Blosc(cname="zstd", clevel=3, shuffle=Blosc.BITSHUFFLE)
+_LOWDIM_CODEC = Blosc(cname="lz4", clevel=5, shuffle=Blosc.SHUFFLE)
+
+# Per-episode metadata arrays (beside meta/episode_ends) and their dtypes.
+_EPISODE_META = {
+    "episode_mode": "int8",  # index into attrs["modes"]
+    "episode_seed": "int64",
+    "episode_source": "int8",  # index into attrs["sources"]
+    "episode_task_success": "bool",
+    "episode_manipulation_completion": "bool",
+    "episode_mirror_of": "int64",  # index of the episode this one mirrors, -1 if none
+    "episode_info_ends": "int64",  # cumulative ends into meta/episode_info (UTF-8 JSON bytes)
+}
+
+
+class NotAnLcdpDataset(ValueError):
+    """Raised when a path does not hold an lcdp dataset."""
+
+
+@dataclass(frozen=True)
+class EpisodeMeta:
+    mode: str
+    seed: int
+    source: str
+    task_success: bool
+    manipulation_completion: bool
+    mirror_of: int
+    info: dict
+
+
+def _open_group(path: Path, mode: str) -> zarr.Group:
+    return zarr.open_group(str(path), mode=mode, zarr_format=2)
+
+
+def _valid_episode_count(ends: np.ndarray, n_frames: int) -> int:
+    """Leading entries of episode_ends that describe complete episodes.
+
+    A writer killed between growing `episode_ends` and filling the new entry leaves a fill value
+    (0) at the end; such entries are not strictly increasing and are dropped here.
+    """
+    count, previous = 0, 0
+    for end in ends:
+        if end <= previous or end > n_frames:
+            break
+        previous = int(end)
+        count += 1
+    return count
+
+
+class Dataset:
+    """Read-only view of an lcdp dataset. Arrays are zarr arrays: slicing reads only the chunks hit."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        try:
+            root = _open_group(self.path, "r")
+        except Exception as err:  # zarr raises several types for "no group here"
+            raise NotAnLcdpDataset(f"{self.path} is not an lcdp dataset (no zarr group: {err})") from None
+        if root.attrs.get("format") != FORMAT:
+            raise NotAnLcdpDataset(
+                f"{self.path} is not an lcdp dataset (attribute 'format' is "
+                f"{root.attrs.get('format')!r}, expected {FORMAT!r})"
+            )
+        try:
+            self._data = root["data"]
+            self._meta = root["meta"]
+            ends = np.asarray(self._meta["episode_ends"][:], dtype=np.int64)
+        except KeyError as err:
+            raise NotAnLcdpDataset(f"{self.path} is not an lcdp dataset (missing {err})") from None
+        self.attrs: dict = dict(root.attrs)
+        self.keys: tuple[str, ...] = tuple(k for k in (*IMAGE_KEYS, *LOWDIM_KEYS) if k in self._data)
+        n_frames = min(self._data[k].shape[0] for k in self.keys) if self.keys else 0
+        n_meta = min(self._meta[k].shape[0] for k in _EPISODE_META)
+        n = min(_valid_episode_count(ends, n_frames), n_meta)
+        self.episode_ends = ends[:n]
+        self._episode_meta = {k: np.asarray(self._meta[k][:n]) for k in _EPISODE_META}
+
+    @property
+    def task(self) -> str:
+        return self.attrs["task"]
+
+    @property
+    def n_episodes(self) -> int:
+        return len(self.episode_ends)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.episode_ends[-1]) if self.n_episodes else 0
+
+    def episode_range(self, i: int) -> tuple[int, int]:
+        if not 0 <= i < self.n_episodes:
+            raise IndexError(f"episode {i} out of range (dataset has {self.n_episodes})")
+        start = int(self.episode_ends[i - 1]) if i > 0 else 0
+        return start, int(self.episode_ends[i])
+
+    def episode_lengths(self) -> np.ndarray:
+        return np.diff(np.concatenate([[0], self.episode_ends]))
+
+    def array(self, key: str) -> zarr.Array:
+        if key not in self.keys:
+            raise KeyError(f"dataset {self.path} has no data/{key} (it has: {', '.join(self.keys)})")
+        return self._data[key]
+
+    def episode(self, i: int, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        start, end = self.episode_range(i)
+        return {k: np.asarray(self.array(k)[start:end]) for k in (keys or self.keys)}
+
+    def episode_meta(self, i: int) -> EpisodeMeta:
+        self.episode_range(i)
+        m = self._episode_meta
+        info_start = int(m["episode_info_ends"][i - 1]) if i > 0 else 0
+        info_bytes = bytes(self._meta["episode_info"][info_start : int(m["episode_info_ends"][i])])
+        return EpisodeMeta(
+            mode=self.attrs["modes"][int(m["episode_mode"][i])],
+            seed=int(m["episode_seed"][i]),
+            source=self.attrs["sources"][int(m["episode_source"][i])],
+            task_success=bool(m["episode_task_success"][i]),
+            manipulation_completion=bool(m["episode_manipulation_completion"][i]),
+            mirror_of=int(m["episode_mirror_of"][i]),
+            info=json.loads(info_bytes.decode()) if info_bytes else {},
+        )
+
+    def modes(self) -> list[str]:
+        return [self.attrs["modes"][int(c)] for c in self._episode_meta["episode_mode"]]
+
+    def seeds(self) -> np.ndarray:
+        return self._episode_meta["episode_seed"].copy()
+
+    def sources(self) -> list[str]:
+        return [self.attrs["sources"][int(c)] for c in self._episode_meta["episode_source"]]
+
+    def nbytes_on_disk(self) -> int:
+        return sum(f.stat().st_size for f in self.path.rglob("*") if f.is_file())
+
+
+class DatasetWriter:
+    """Appends whole episodes to a dataset, creating it when absent.
+
+    `task_meta` is the task registry's description of the task (name, dims, cameras, rate, modes,
+    scene version); it is stored in the group's attributes and must match on append.
+    """
+
+    def __init__(self, path: str | Path, task_meta: Mapping[str, Any]):
+        self.path = Path(path)
+        self.task_meta = dict(task_meta)
+        if (self.path / ".zgroup").exists():
+            Dataset(self.path)  # raises NotAnLcdpDataset for foreign groups
+            self._root = _open_group(self.path, "r+")
+            stored = self._root.attrs.get("task")
+            if stored != self.task_meta["task"]:
+                raise ValueError(
+                    f"{self.path} holds a {stored!r} dataset; refusing to append {self.task_meta['task']!r} episodes"
+                )
+            self._truncate_partial_tail()
+        else:
+            if self.path.exists() and any(self.path.iterdir()):
+                raise NotAnLcdpDataset(f"{self.path} exists, is not empty and is not an lcdp dataset")
+            self._create()
+
+    def _create(self) -> None:
+        root = _open_group(self.path, "w")
+        root.attrs.update({"format": FORMAT, "sources": list(SOURCES), **self.task_meta})
+        root.create_group("data")
+        meta = root.create_group("meta")
+        meta.create_array("episode_ends", shape=(0,), chunks=(_META_CHUNK,), dtype="int64", fill_value=0)
+        for key, dtype in _EPISODE_META.items():
+            meta.create_array(key, shape=(0,), chunks=(_META_CHUNK,), dtype=dtype, fill_value=0)
+        meta.create_array("episode_info", shape=(0,), chunks=(1 << 16,), dtype="uint8", fill_value=0)
+        self._root = root
+
+    def _truncate_partial_tail(self) -> None:
+        ds = Dataset(self.path)
+        n, n_frames = ds.n_episodes, ds.n_frames
+        data, meta = self._root["data"], self._root["meta"]
+        for key in data.array_keys():
+            if data[key].shape[0] != n_frames:
+                data[key].resize((n_frames, *data[key].shape[1:]))
+        for key in ("episode_ends", *_EPISODE_META):
+            if meta[key].shape[0] != n:
+                meta[key].resize((n,))
+        info_end = int(meta["episode_info_ends"][n - 1]) if n else 0
+        if meta["episode_info"].shape[0] != info_end:
+            meta["episode_info"].resize((info_end,))
+
+    @property
+    def n_episodes(self) -> int:
+        return self._root["meta"]["episode_ends"].shape[0]
+
+    def _data_array(self, key: str, frames: np.ndarray) -> zarr.Array:
+        data = self._root["data"]
+        if key in data:
+            arr = data[key]
+            if arr.shape[1:] != frames.shape[1:] or arr.dtype != frames.dtype:
+                raise ValueError(
+                    f"data/{key}: episode frames are {frames.dtype}{frames.shape[1:]}, "
+                    f"dataset holds {arr.dtype}{arr.shape[1:]}"
+                )
+            return arr
+        is_image = key in IMAGE_KEYS
+        chunk_t = _IMAGE_CHUNK_FRAMES if is_image else _LOWDIM_CHUNK_FRAMES
+        return data.create_array(
+            key,
+            shape=(0, *frames.shape[1:]),
+            chunks=(chunk_t, *frames.shape[1:]),
+            dtype=frames.dtype,
+            compressors=_IMAGE_CODEC if is_image else _LOWDIM_CODEC,
+            fill_value=0,
+        )
+
+    @staticmethod
+    def _append(arr: zarr.Array, values: np.ndarray) -> None:
+        start = arr.shape[0]
+        arr.resize((start + len(values), *arr.shape[1:]))
+        arr[start:] = values
+
+    def add_episode(
+        self,
+        frames: Mapping[str, np.ndarray],
+        *,
+        mode: str,
+        seed: int,
+        source: str,
+        task_success: bool,
+        manipulation_completion: bool,
+        mirror_of: int = -1,
+        info: Mapping[str, Any] | None = None,
+    ) -> int:
+        """Write one complete episode; returns its index. Nothing of it is visible until it returns."""
+        modes = self._root.attrs["modes"]
+        if mode not in modes:
+            raise ValueError(f"mode {mode!r} is not one of this task's modes {modes}")
+        if source not in SOURCES:
+            raise ValueError(f"source {source!r} is not one of {SOURCES}")
+        arrays = {k: np.asarray(v) for k, v in frames.items()}
+        unknown = set(arrays) - set(IMAGE_KEYS) - set(LOWDIM_KEYS)
+        if unknown:
+            raise ValueError(f"unknown data keys {sorted(unknown)}")
+        lengths = {k: len(v) for k, v in arrays.items()}
+        if len(set(lengths.values())) != 1 or 0 in lengths.values():
+            raise ValueError(f"an episode needs the same non-zero number of frames for every key, got {lengths}")
+        existing = set(self._root["data"].array_keys())
+        if existing and existing != set(arrays):
+            raise ValueError(f"episode has keys {sorted(arrays)}, dataset has {sorted(existing)}")
+        for key, values in arrays.items():
+            if key in LOWDIM_KEYS:
+                values = values.astype(np.float32, copy=False)
+                if not np.all(np.isfinite(values)):
+                    raise ValueError(f"data/{key} holds non-finite values; refusing to write the episode")
+            elif values.dtype != np.uint8:
+                raise ValueError(f"data/{key} must be uint8 images, got {values.dtype}")
+            self._append(self._data_array(key, values), values)
+
+        meta = self._root["meta"]
+        info_bytes = np.frombuffer(json.dumps(dict(info or {})).encode(), dtype=np.uint8)
+        self._append(meta["episode_info"], info_bytes)
+        n_frames = next(iter(lengths.values()))
+        end = (int(meta["episode_ends"][-1]) if meta["episode_ends"].shape[0] else 0) + n_frames
+        row = {
+            "episode_mode": modes.index(mode),
+            "episode_seed": seed,
+            "episode_source": SOURCES.index(source),
+            "episode_task_success": task_success,
+            "episode_manipulation_completion": manipulation_completion,
+            "episode_mirror_of": mirror_of,
+            "episode_info_ends": meta["episode_info"].shape[0],
+        }
+        for key, value in row.items():
+            self._append(meta[key], np.asarray([value], dtype=_EPISODE_META[key]))
+        self._append(meta["episode_ends"], np.asarray([end], dtype=np.int64))  # the commit point
+        return meta["episode_ends"].shape[0] - 1
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> "DatasetWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
