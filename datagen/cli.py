@@ -1,0 +1,25 @@
+"""`lcdp datagen TASK --n N --out PATH`: scripted expert demonstrations."""
+
+from __future__ import annotations
+
+import argparse
+
+from lcdp.datagen.generate import generate, print_summary
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("task", choices=["push-return", "grasp-return"], help="task with a scripted expert")
+    parser.add_argument("--n", type=int, default=48, help="number of successful demos wanted, split evenly over the modes")
+    parser.add_argument("--out", default=None, help="dataset path (default: data/TASK.zarr); an existing one is resumed")
+    parser.add_argument("--seed", type=int, default=0, help="first episode seed")
+    parser.add_argument("--workers", type=int, default=1, help="simulation processes")
+    parser.add_argument("--no-images", action="store_true", help="skip the cameras: state-only dataset, much faster")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    out = args.out or f"data/{args.task}.zarr"
+    summary = generate(args.task, args.n, out, seed=args.seed, workers=args.workers,
+                       images=not args.no_images, progress=not args.quiet)
+    print_summary(summary)
+    return 0

@@ -1,0 +1,156 @@
+"""Scripted demonstrations into a dataset: balanced modes, success-checked, resumable, parallel.
+
+Seed k (counting from the start seed) is always tried in mode `modes[k % len(modes)]`, and results
+are taken in seed order, so the dataset does not depend on the number of workers. A demo that the
+task monitor does not score as a task success is dropped and counted; the next seed of that mode
+takes its place. Appending to an existing dataset continues after its largest seed.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lcdp.datagen.dataset import Dataset, DatasetWriter
+from lcdp.datagen.memory_gap import memory_gap, summarize
+from lcdp.datagen.rollout import Episode, dataset_keys, run_episode
+
+_worker_state: dict = {}
+
+
+def make_expert(task: str, scene):
+    if task == "push-return":
+        from lcdp.datagen.push_expert import PushReturnExpert
+
+        return PushReturnExpert(scene)
+    if task == "grasp-return":
+        from lcdp.datagen.grasp_expert import GraspReturnExpert
+
+        return GraspReturnExpert(scene)
+    raise ValueError(f"no scripted expert for task {task!r} (experts exist for push-return, grasp-return)")
+
+
+def _init_worker(task: str, images: bool) -> None:
+    import lcdp.envs
+
+    env = lcdp.envs.make(task, cameras=images)
+    _worker_state.update(env=env, expert=make_expert(task, env.scene))
+
+
+def run_expert_episode(seed: int, mode: str) -> Episode:
+    """One expert demo in this process's env (see `_init_worker`)."""
+    env, expert = _worker_state["env"], _worker_state["expert"]
+    episode = run_episode(env, expert, seed=seed, mode=mode, controller_rng=np.random.default_rng([seed, 1]))
+    if episode.task_success:
+        episode.info["memory_gap"] = memory_gap(*env.scene.robot_and_command(episode.frames))
+    return episode
+
+
+def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, images: bool = True,
+             progress: bool = True) -> dict:
+    """Fill the dataset at `out` up to `n` successful demos (n / modes per mode); returns a summary."""
+    import lcdp.envs
+
+    if n < 1:
+        raise ValueError("--n must be at least 1")
+    spec = lcdp.envs.task_spec(task)
+    modes = list(spec.modes)
+    wanted = {m: n // len(modes) + (1 if i < n % len(modes) else 0) for i, m in enumerate(modes)}
+    meta = spec.to_meta()
+    meta["images"] = images
+    writer = DatasetWriter(out, meta)
+    existing = Dataset(out)
+    have = Counter(existing.modes())
+    need = {m: max(0, wanted[m] - have[m]) for m in modes}
+    next_seed = max(seed, int(existing.seeds().max()) + 1 if existing.n_episodes else seed)
+
+    started = time.time()
+    attempts: Counter = Counter()
+    successes: Counter = Counter()
+    failures: list[dict] = []
+    gaps: list[int] = []
+    total = sum(need.values())
+    bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
+    ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
+    workers = max(1, int(workers))
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task, images)) as pool:
+        in_flight: dict[int, object] = {}
+        planned = Counter()  # successes still possible from seeds in flight, per mode
+
+        def submit_more() -> None:
+            nonlocal next_seed
+            while len(in_flight) < 2 * workers and any(need[m] - planned[m] > 0 for m in modes):
+                mode = modes[(next_seed - seed) % len(modes)]
+                if need[mode] - planned[mode] > 0:
+                    in_flight[next_seed] = pool.submit(run_expert_episode, next_seed, mode)
+                    planned[mode] += 1
+                next_seed += 1
+
+        submit_more()
+        try:
+            while in_flight:
+                first = min(in_flight)
+                episode: Episode = in_flight.pop(first).result()
+                mode = episode.mode
+                planned[mode] -= 1
+                attempts[mode] += 1
+                if episode.task_success and need[mode] > 0:
+                    successes[mode] += 1
+                    need[mode] -= 1
+                    gaps.append(episode.info["memory_gap"])
+                    writer.add_episode(
+                        dataset_keys(episode), mode=mode, seed=episode.seed, source="scripted",
+                        task_success=True, manipulation_completion=episode.outcome["manipulation_completion"],
+                        info={"initial_condition": episode.initial_condition, **episode.outcome, **episode.info},
+                    )
+                    bar.update(1)
+                elif not episode.task_success:
+                    failures.append({"seed": episode.seed, "mode": mode, "reason": episode.outcome["failure_reason"]})
+                    bar.set_postfix(failed=len(failures))
+                submit_more()
+        except BaseException:
+            for future in in_flight.values():
+                future.cancel()
+            raise
+        finally:
+            bar.close()
+
+    ds = Dataset(out)
+    tried = sum(attempts.values())
+    return {
+        "task": task,
+        "out": str(out),
+        "episodes": ds.n_episodes,
+        "episodes_per_mode": dict(Counter(ds.modes())),
+        "written_now": sum(successes.values()),
+        "expert_success": {m: {"k": successes[m], "n": attempts[m]} for m in modes},
+        "expert_success_rate": (sum(successes.values()) / tried) if tried else None,
+        "failures": failures,
+        "frames": ds.n_frames,
+        "bytes_on_disk": ds.nbytes_on_disk(),
+        "memory_gap": summarize(gaps) if gaps else None,
+        "seconds": round(time.time() - started, 1),
+    }
+
+
+def print_summary(summary: dict) -> None:
+    print(f"\n{summary['task']}: {summary['episodes']} episodes in {summary['out']} "
+          f"({summary['written_now']} written now, {summary['seconds']} s)")
+    for mode, count in summary["episodes_per_mode"].items():
+        s = summary["expert_success"].get(mode, {"k": 0, "n": 0})
+        rate = f"{s['k'] / s['n']:.1%}" if s["n"] else "n/a"
+        print(f"  mode {mode:<8} {count:>5} episodes   expert success this run {s['k']}/{s['n']} ({rate})")
+    for failure in summary["failures"][:10]:
+        print(f"  failed: seed {failure['seed']} ({failure['mode']}): {failure['reason']}")
+    print(f"  frames {summary['frames']}, on disk {summary['bytes_on_disk'] / 1e6:.1f} MB")
+    if summary["memory_gap"]:
+        g = summary["memory_gap"]
+        print(f"  memory gap G (frames): min {g['min']}, mean {g['mean']:.1f}, max {g['max']} over {g['n']} demos")
+    print(json.dumps(summary))

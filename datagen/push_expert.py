@@ -1,0 +1,153 @@
+"""Scripted push-and-return expert: a phase machine over the privileged state.
+
+approach -> push to center -> retreat -> neutral -> wait -> approach the far side -> push back.
+
+Pushing is closed-loop at the policy rate: the pusher aims behind the block along the line to the
+goal, slides along the contacted face to cancel the block's yaw error, and advances at a bounded
+speed, slowing near the goal. The center target gets a random offset drawn independently of the
+mode, so the block's pose at the center carries no trace of the side it came from; the neutral
+position is one fixed point reached at the end of every retreat, and the expert waits there for a
+fixed time before it leaves for the return push.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+BLOCK_HALF = 0.03
+PUSHER_RADIUS = 0.015
+
+
+@dataclass
+class PushExpertConfig:
+    move_speed: float = 0.12  # m/s, free moves
+    push_speed: float = 0.05  # m/s, while in contact
+    standoff: float = 0.02  # m, gap between pusher and block before a push
+    push_depth: float = 0.012  # m, how far ahead of the contact point the target leads
+    yaw_gain: float = 0.05  # m of contact offset per rad of heading error
+    cross_gain: float = 20.0  # rad of desired heading per m of distance off the push line
+    max_heading: float = 0.15  # rad
+    max_contact_offset: float = 0.015
+    goal_tolerance: float = 0.002
+    center_noise: float = 0.004  # m, uniform per axis, same distribution for both modes
+    wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
+    clearance: float = 0.08  # m, how far below the block free moves pass
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v)
+    return v / n if n > 1e-9 else np.array([1.0, 0.0])
+
+
+def _wrap(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class PushReturnExpert:
+    """Call `reset(initial_condition, rng)` once per episode, then `act(obs)` every policy step."""
+
+    def __init__(self, scene, config: PushExpertConfig | None = None):
+        self.config = config or PushExpertConfig()
+        self.dt = scene.control_period
+        self.center = np.array(scene.center_marker.centroid.coords[0])
+        self.spawn = {m: np.array(p.centroid.coords[0]) for m, p in scene.spawn_markers.items()}
+        self.neutral = np.array(scene.neutral_xy)
+
+    def reset(self, initial_condition, rng: np.random.Generator) -> None:
+        c = self.config
+        self.mode = initial_condition.mode
+        self.center_goal = self.center + rng.uniform(-c.center_noise, c.center_noise, size=2)
+        self.return_goal = self.spawn[self.mode]
+        self.phase = "approach_center"
+        self.waypoints: list[np.ndarray] = []
+        self.command = np.array(initial_condition.robot_xy, dtype=float)
+        self.wait_left = c.wait_steps
+
+    # ---- helpers -------------------------------------------------------------------------------
+    def _move_toward(self, target: np.ndarray, speed: float) -> bool:
+        """Advance the command toward `target`; True once there."""
+        delta = target - self.command
+        step = speed * self.dt
+        dist = np.linalg.norm(delta)
+        self.command = target.copy() if dist <= step else self.command + delta / dist * step
+        return dist <= step
+
+    def _follow_waypoints(self) -> bool:
+        while self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
+            self.waypoints.pop(0)
+            if self.waypoints:
+                return False
+        return not self.waypoints
+
+    def _approach_path(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
+        """Waypoints to the staging point behind the block, passing below it (toward -y)."""
+        c = self.config
+        u = _unit(goal - block)
+        stage = block - u * (BLOCK_HALF + PUSHER_RADIUS + c.standoff)
+        low_y = min(block[1] - c.clearance, pusher[1])
+        self.push_line = (block.copy(), goal.copy())
+        return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
+
+    def _push(self, block: np.ndarray, yaw: float, goal: np.ndarray) -> bool:
+        """One step of closed-loop pushing along the line fixed at approach; True once at `goal`.
+
+        In the push frame (x along the line) the block's yaw is steered toward a heading that
+        brings it back onto the line, by sliding the contact along the pushed face: a contact at
+        face coordinate s turns the block at a rate proportional to -s.
+        """
+        c = self.config
+        start, _ = self.push_line
+        u = _unit(goal - start)
+        n = np.array([-u[1], u[0]])
+        along, cross = float((block - goal) @ u), float((block - goal) @ n)
+        if along >= -c.goal_tolerance:
+            return True
+        heading = np.arctan2(u[1], u[0])
+        rel_yaw = _wrap(4 * (yaw - heading)) / 4  # the square's face nearest to the push direction
+        desired = np.clip(-c.cross_gain * cross, -c.max_heading, c.max_heading)
+        s = np.clip(c.yaw_gain * (rel_yaw - desired), -c.max_contact_offset, c.max_contact_offset)
+        face = heading + rel_yaw
+        normal = np.array([np.cos(face), np.sin(face)])
+        tangent = np.array([-normal[1], normal[0]])
+        contact = block - normal * (BLOCK_HALF + PUSHER_RADIUS) + tangent * s
+        speed = min(c.push_speed, max(0.01, 1.5 * -along))
+        self._move_toward(contact + normal * c.push_depth, speed)
+        return False
+
+    # ---- the phase machine ---------------------------------------------------------------------
+    def act(self, obs: dict) -> np.ndarray:
+        state = np.asarray(obs["state"], dtype=float)
+        block, yaw, pusher = state[:2], float(state[2]), state[3:5]
+        c = self.config
+        if self.phase == "approach_center":
+            if not self.waypoints:
+                self.waypoints = self._approach_path(block, self.center_goal, pusher)
+            if self._follow_waypoints():
+                self.phase = "push_center"
+        elif self.phase == "push_center":
+            if self._push(block, yaw, self.center_goal):
+                away = -_unit(self.center_goal - block) * 0.03
+                self.waypoints = [
+                    self.command + away,
+                    np.array([self.command[0] + away[0], self.neutral[1]]),
+                    self.neutral.copy(),
+                ]
+                self.phase = "to_neutral"
+        elif self.phase == "to_neutral":
+            if self._follow_waypoints():
+                self.phase = "wait"
+        elif self.phase == "wait":
+            self.wait_left -= 1
+            if self.wait_left <= 0:
+                self.phase = "approach_return"
+        elif self.phase == "approach_return":
+            if not self.waypoints:
+                self.waypoints = self._approach_path(block, self.return_goal, pusher)
+            if self._follow_waypoints():
+                self.phase = "push_return"
+        elif self.phase == "push_return":
+            if self._push(block, yaw, self.return_goal):
+                self.phase = "done"
+        return self.command.copy()

@@ -1,0 +1,128 @@
+"""Scenario files and the Drake building blocks every scene shares.
+
+A scenario YAML (in `models/scenarios/`) holds model directives, the plant configuration, the
+camera configurations and a `task:` block of task constants; it follows the "manipulation"
+course's station style.
+"""
+
+
+import dataclasses
+import typing
+from pathlib import Path
+
+import numpy as np
+import shapely
+from pydrake.geometry import (
+    Box,
+    MakeRenderEngineVtk,
+    RenderEngineVtkParams,
+    Role,
+    SceneGraph,
+)
+from pydrake.common.yaml import yaml_load_file, yaml_load_typed
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import ModelDirective, ModelDirectives, Parser, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.sensors import CameraConfig, RgbdSensor
+
+from lcdp.models import MODELS_DIR, scenario_path
+
+RENDERER_NAME = "vtk"
+
+
+@dataclasses.dataclass
+class Scenario:
+    directives: typing.List[ModelDirective] = dataclasses.field(default_factory=list)
+    plant_config: MultibodyPlantConfig = dataclasses.field(default_factory=MultibodyPlantConfig)
+    cameras: typing.Mapping[str, CameraConfig] = dataclasses.field(default_factory=dict)
+
+
+def load_scenario(name_or_path: str | Path) -> tuple[Scenario, dict]:
+    """Returns the typed scenario and its raw `task:` block."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = scenario_path(str(name_or_path))
+    scenario = yaml_load_typed(schema=Scenario, filename=str(path), allow_yaml_with_no_schema=True)
+    task = yaml_load_file(str(path))["task"]
+    return scenario, task
+
+
+def make_parser(plant: MultibodyPlant) -> Parser:
+    parser = Parser(plant)
+    parser.package_map().Add("lcdp", str(MODELS_DIR))
+    return parser
+
+
+def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPlant, SceneGraph]:
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    ProcessModelDirectives(ModelDirectives(directives=scenario.directives), make_parser(plant))
+    return plant, scene_graph
+
+
+def add_cameras(
+    builder: DiagramBuilder,
+    plant: MultibodyPlant,
+    scene_graph: SceneGraph,
+    cameras: dict[str, CameraConfig],
+) -> dict[str, RgbdSensor]:
+    """RgbdSensors that render when their output is evaluated (no sampling, no LCM).
+
+    `ApplyCameraConfig` would add a sampled sensor (one frame of latency at the policy rate) and an
+    LCM publisher; the scenes want the image of the state they are observed in.
+    """
+    if not scene_graph.HasRenderer(RENDERER_NAME):
+        scene_graph.AddRenderer(RENDERER_NAME, MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL")))
+    sensors = {}
+    for name, config in cameras.items():
+        color, depth = config.MakeCameras()
+        parent = config.X_PB.base_frame or "world"
+        frame = plant.world_frame() if parent == "world" else _frame_by_scoped_name(plant, parent)
+        X_PB = config.X_PB.GetDeterministicValue()
+        X_BodyB = frame.GetFixedPoseInBodyFrame() @ X_PB
+        sensor = builder.AddNamedSystem(
+            f"{name}_camera",
+            RgbdSensor(plant.GetBodyFrameIdOrThrow(frame.body().index()), X_BodyB, color, depth),
+        )
+        builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+        sensors[name] = sensor
+    return sensors
+
+
+def _frame_by_scoped_name(plant: MultibodyPlant, scoped: str):
+    model, _, frame = scoped.partition("::")
+    return plant.GetFrameByName(frame, plant.GetModelInstanceByName(model))
+
+
+def rgb(image) -> np.ndarray:
+    """Drake's ImageRgba8U as a uint8 H x W x 3 array (a copy)."""
+    return np.array(image.data[:, :, :3], dtype=np.uint8, copy=True)
+
+
+def box_footprints(plant: MultibodyPlant, scene_graph: SceneGraph, model: str, *, world: bool) -> dict[str, shapely.Polygon]:
+    """Footprints (xy polygons) of a model's box *visual* geometries, keyed by visual name.
+
+    With `world=True` they are placed at the bodies' default poses (for welded markers); otherwise
+    they are expressed in their body's frame (for free objects, placed later at their pose).
+    """
+    inspector = scene_graph.model_inspector()
+    instance = plant.GetModelInstanceByName(model)
+    context = plant.CreateDefaultContext()
+    out = {}
+    for body_index in plant.GetBodyIndices(instance):
+        body = plant.get_body(body_index)
+        X_WB = plant.EvalBodyPoseInWorld(context, body) if world else RigidTransform()
+        frame_id = plant.GetBodyFrameIdOrThrow(body_index)
+        for geometry_id in inspector.GetGeometries(frame_id, Role.kIllustration):
+            shape = inspector.GetShape(geometry_id)
+            if not isinstance(shape, Box):
+                continue
+            X_WG = X_WB @ inspector.GetPoseInFrame(geometry_id)
+            hx, hy = shape.width() / 2, shape.depth() / 2
+            corners = np.array([[-hx, -hy, 0], [hx, -hy, 0], [hx, hy, 0], [-hx, hy, 0]])
+            xy = (X_WG.rotation().matrix() @ corners.T).T[:, :2] + X_WG.translation()[:2]
+            name = inspector.GetName(geometry_id).split("::")[-1]
+            out[name] = shapely.Polygon(xy)
+    if not out:
+        raise ValueError(f"model {model!r} has no box visuals to take footprints from")
+    return out
