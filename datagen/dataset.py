@@ -17,6 +17,8 @@ the last complete episode; readers ignore that tail and the next writer overwrit
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -193,7 +195,11 @@ class DatasetWriter:
             self._create()
 
     def _create(self) -> None:
-        root = _open_group(self.path, "w")
+        """Build the empty group beside the target and rename it into place, so a reader never
+        sees a half-created dataset."""
+        staging = self.path.with_name(f".{self.path.name}.creating-{os.getpid()}")
+        shutil.rmtree(staging, ignore_errors=True)
+        root = _open_group(staging, "w")
         root.attrs.update({"format": FORMAT, "sources": list(SOURCES), **self.task_meta})
         root.create_group("data")
         meta = root.create_group("meta")
@@ -201,7 +207,10 @@ class DatasetWriter:
         for key, dtype in _EPISODE_META.items():
             meta.create_array(key, shape=(0,), chunks=(_META_CHUNK,), dtype=dtype, fill_value=0)
         meta.create_array("episode_info", shape=(0,), chunks=(1 << 16,), dtype="uint8", fill_value=0)
-        self._root = root
+        if self.path.exists():
+            self.path.rmdir()  # empty (checked by the caller)
+        os.replace(staging, self.path)
+        self._root = _open_group(self.path, "r+")
 
     def _truncate_partial_tail(self) -> None:
         ds = Dataset(self.path)

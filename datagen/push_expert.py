@@ -30,8 +30,8 @@ class PushExpertConfig:
     cross_gain: float = 20.0  # rad of desired heading per m of distance off the push line
     max_heading: float = 0.15  # rad
     max_contact_offset: float = 0.015
-    goal_tolerance: float = 0.002
-    center_noise: float = 0.004  # m, uniform per axis, same distribution for both modes
+    final_speed: float = 0.01  # m/s, the crawl that ends a push
+    center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
 
@@ -90,7 +90,7 @@ class PushReturnExpert:
         self.push_line = (block.copy(), goal.copy())
         return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
 
-    def _push(self, block: np.ndarray, yaw: float, goal: np.ndarray) -> bool:
+    def _push(self, block: np.ndarray, yaw: float, goal: np.ndarray, pusher: np.ndarray) -> bool:
         """One step of closed-loop pushing along the line fixed at approach; True once at `goal`.
 
         In the push frame (x along the line) the block's yaw is steered toward a heading that
@@ -102,7 +102,11 @@ class PushReturnExpert:
         u = _unit(goal - start)
         n = np.array([-u[1], u[0]])
         along, cross = float((block - goal) @ u), float((block - goal) @ n)
-        if along >= -c.goal_tolerance:
+        speed = min(c.push_speed, max(c.final_speed, 1.5 * -along))
+        if along >= -0.5 * speed * self.dt:
+            # Stop within half a step of the goal (no bias toward the side pushed from) and stop
+            # pressing: the PD lag behind the command would otherwise push the block on.
+            self.command = pusher.copy()
             return True
         heading = np.arctan2(u[1], u[0])
         rel_yaw = _wrap(4 * (yaw - heading)) / 4  # the square's face nearest to the push direction
@@ -112,7 +116,6 @@ class PushReturnExpert:
         normal = np.array([np.cos(face), np.sin(face)])
         tangent = np.array([-normal[1], normal[0]])
         contact = block - normal * (BLOCK_HALF + PUSHER_RADIUS) + tangent * s
-        speed = min(c.push_speed, max(0.01, 1.5 * -along))
         self._move_toward(contact + normal * c.push_depth, speed)
         return False
 
@@ -127,8 +130,9 @@ class PushReturnExpert:
             if self._follow_waypoints():
                 self.phase = "push_center"
         elif self.phase == "push_center":
-            if self._push(block, yaw, self.center_goal):
-                away = -_unit(self.center_goal - block) * 0.03
+            if self._push(block, yaw, self.center_goal, pusher):
+                start, goal = self.push_line
+                away = -_unit(goal - start) * 0.03
                 self.waypoints = [
                     self.command + away,
                     np.array([self.command[0] + away[0], self.neutral[1]]),
@@ -148,6 +152,6 @@ class PushReturnExpert:
             if self._follow_waypoints():
                 self.phase = "push_return"
         elif self.phase == "push_return":
-            if self._push(block, yaw, self.return_goal):
+            if self._push(block, yaw, self.return_goal, pusher):
                 self.phase = "done"
         return self.command.copy()

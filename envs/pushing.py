@@ -159,6 +159,10 @@ class PushScene:
         self._rest_height = _resting_height(plant, scene_graph, self.object_body)
         if is_push_t:
             self.goal = shapely.union_all(list(markers.values()))
+            X_WG = plant.EvalBodyPoseInWorld(
+                plant.CreateDefaultContext(), plant.GetBodyByName("goal", plant.GetModelInstanceByName("goal"))
+            )
+            self.goal_pose = (*X_WG.translation()[:2], yaw_of(X_WG.rotation().matrix()))
         else:
             self.spawn_markers = {mode: markers[name] for mode, name in task["spawn_markers"].items()}
             self.center_marker = markers[task["center_marker"]]
