@@ -1,0 +1,148 @@
+# lcdp grasp-and-return scene (SPEC §3, issue 3).
+#
+# Load the Drake parts with pydrake's yaml_load_typed against a schema whose
+# fields are `directives` (list[ModelDirective]), `plant_config`
+# (MultibodyPlantConfig) and `cameras` (dict[str, CameraConfig]); read `task`
+# separately (e.g. yaml_load_file(path)["task"]). Model files are found through
+# the `lcdp` package (models/package.xml).
+#
+# World frame: z up, the table surface at z = 0, the arm base at the origin
+# facing +x. The scene is mirror-symmetric about the plane y = 0 (the x-z
+# plane): mats at y = +-0.20, the arm in the middle.
+
+directives:
+- add_model:
+    name: table
+    file: package://lcdp/grasp_return/table.sdf
+- add_weld:
+    parent: world
+    child: table::table_top
+    X_PC:
+      translation: [0.35, 0.0, 0.0]
+
+- add_model:
+    name: mats
+    file: package://lcdp/grasp_return/mats.sdf
+- add_weld:
+    parent: world
+    child: mats::mats_base
+    X_PC:
+      translation: [0.55, 0.0, 0.004]   # the mats' top faces at z = 0.004
+
+- add_model:
+    name: iiwa
+    file: package://lcdp/iiwa14/iiwa14.sdf
+    default_joint_positions:
+      iiwa_joint_1: [0.0]
+      iiwa_joint_2: [0.1]
+      iiwa_joint_3: [0.0]
+      iiwa_joint_4: [-1.5]
+      iiwa_joint_5: [0.0]
+      iiwa_joint_6: [1.5415926535897931]
+      iiwa_joint_7: [0.0]
+- add_weld:
+    parent: world
+    child: iiwa::iiwa_link_0
+    X_PC:
+      translation: [0.0, 0.0, 0.0]
+
+- add_model:
+    name: wsg
+    file: package://lcdp/wsg50/wsg50.sdf
+    default_joint_positions:
+      left_finger_sliding_joint: [-0.05]
+      right_finger_sliding_joint: [0.05]
+- add_weld:
+    parent: iiwa::iiwa_link_7
+    child: wsg::body
+    X_PC:
+      translation: [0.0, 0.0, 0.09]
+      rotation: !Rpy { deg: [90.0, 0.0, 90.0] }
+
+- add_model:
+    name: brick
+    file: package://lcdp/grasp_return/brick.sdf
+    default_free_body_pose:
+      brick:
+        base_frame: world
+        translation: [0.55, 0.20, 0.029]
+        rotation: !Rpy { deg: [0.0, 0.0, 0.0] }
+
+plant_config:
+  time_step: 0.002
+  contact_model: hydroelastic_with_fallback
+  discrete_contact_approximation: lagged
+
+cameras:
+  overhead:
+    name: overhead
+    width: 128
+    height: 128
+    focal: !FovDegrees { y: 45.0 }
+    clipping_near: 0.05
+    clipping_far: 3.0
+    X_PB:
+      base_frame: world
+      translation: [0.55, 0.0, 0.9]
+      # Looking straight down; image up = +x (away from the arm), image
+      # right = -y (the right mat on the right).
+      rotation: !Rpy { deg: [180.0, 0.0, -90.0] }
+    renderer_name: vtk
+    renderer_class: RenderEngineVtk
+    background: { rgba: [0.85, 0.85, 0.85, 1.0] }
+    fps: 10.0
+    rgb: true
+    depth: false
+  wrist:
+    name: wrist
+    width: 128
+    height: 128
+    focal: !FovDegrees { y: 70.0 }
+    clipping_near: 0.01
+    clipping_far: 3.0
+    X_PB:
+      base_frame: wsg::wrist_camera_frame
+    renderer_name: vtk
+    renderer_class: RenderEngineVtk
+    background: { rgba: [0.85, 0.85, 0.85, 1.0] }
+    fps: 10.0
+    rgb: true
+    depth: false
+
+task:
+  # Geometry (metres, world frame). Everything is symmetric about y = 0.
+  table_top_z: 0.0
+  mat_top_z: 0.004
+  mat_size: [0.18, 0.18]          # x, y extent of each mat
+  mat_centers:                    # (x, y) of each mat's top-face centre
+    left: [0.55, 0.20]            # mats::left_mat
+    right: [0.55, -0.20]          # mats::right_mat
+  # "Moved to center": the brick touches the table inside this rectangle,
+  # i.e. the strip of table between the mats' inner edges (y in [-0.11, 0.11])
+  # over the mats' x extent (x in [0.46, 0.64]).
+  center_region:
+    center: [0.55, 0.0]
+    size: [0.18, 0.22]
+  brick_size: [0.075, 0.05, 0.05]
+  brick_mass: 0.05
+  # The end-effector frame (grasp centre between the finger pads) and its
+  # fixed pose in iiwa_link_7: z_G = approach direction, x_G = closing axis.
+  ee_frame: wsg::grasp_frame
+  X_7G:
+    translation: [0.0, 0.0, 0.1885]
+    rpy_deg: [0.0, 0.0, 90.0]
+  wsg_opening_range: [0.0, 0.110]   # q_right - q_left
+  # The neutral joint configuration (one fixed configuration for both
+  # modes): planar (q1 = q3 = q5 = q7 = 0, so it is its own mirror image),
+  # gripper pointing straight down (q2 - q4 + q6 = pi), raised and pulled
+  # back from the mats so it does not block the overhead camera's view.
+  q_neutral: [0.0, 0.1, 0.0, -1.5, 0.0, 1.5415926535897931, 0.0]
+  # Home = q_neutral with the gripper open; X_W_home is the grasp frame's
+  # pose there (forward kinematics of q_neutral).
+  q_home: [0.0, 0.1, 0.0, -1.5, 0.0, 1.5415926535897931, 0.0]
+  wsg_home_opening: 0.10
+  X_W_home:
+    translation: [0.44176, 0.0, 0.49672]
+    rpy_deg: [180.0, 0.0, 90.0]
+  # Mirroring a configuration across y = 0: q_i -> sign_i * q_i.
+  mirror_joint_signs: [-1, 1, -1, 1, -1, 1, -1]
