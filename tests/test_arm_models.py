@@ -15,7 +15,7 @@ import pytest
 
 pydrake = pytest.importorskip("pydrake")
 
-from drake import lcmt_schunk_wsg_command  # noqa: E402
+from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_schunk_wsg_command  # noqa: E402
 from pydrake.common.yaml import yaml_load_file, yaml_load_typed  # noqa: E402
 from pydrake.lcm import DrakeLcm  # noqa: E402
 from pydrake.manipulation import (  # noqa: E402
@@ -35,7 +35,6 @@ from pydrake.multibody.plant import (  # noqa: E402
     AddMultibodyPlant,
     MultibodyPlantConfig,
 )
-from pydrake.multibody.tree import JointIndex  # noqa: E402
 from pydrake.solvers import Solve  # noqa: E402
 from pydrake.systems.analysis import Simulator  # noqa: E402
 from pydrake.systems.framework import DiagramBuilder  # noqa: E402
@@ -102,9 +101,10 @@ class _Station:
         self.wsg_lcm.HandleSubscriptions(0)
 
 
-def _build_station(iiwa_command, *, directives_edit=None, cameras=False) -> _Station:
-    """The scene with Drake's drivers: IiwaDriver (position_only, no LCM: memq://null, so the
-    driver's `position` input is ours to connect) and SchunkWsgDriver on an in-process LCM bus."""
+def _build_station(iiwa_command, *, directives_edit=None, cameras=False, iiwa_lcm=None) -> _Station:
+    """The scene with Drake's drivers: IiwaDriver (position_only; with no LCM (memq://null) the
+    SimIiwaDriver's `position` input is ours to connect, with `iiwa_lcm` it listens to
+    IIWA_COMMAND) and SchunkWsgDriver on an in-process LCM bus."""
     scenario = _scenario()
     directives = scenario.directives
     if directives_edit is not None:
@@ -115,7 +115,7 @@ def _build_station(iiwa_command, *, directives_edit=None, cameras=False) -> _Sta
     plant.Finalize()
     models = {info.model_name: info for info in added}
     lcms = LcmBuses()
-    lcms.Add("default", DrakeLcm("memq://null"))
+    lcms.Add("default", iiwa_lcm if iiwa_lcm is not None else DrakeLcm("memq://null"))
     wsg_lcm = DrakeLcm(f"memq://lcdp_test_wsg_{id(builder)}")
     lcms.Add("wsg", wsg_lcm)
     ApplyDriverConfig(
@@ -126,8 +126,9 @@ def _build_station(iiwa_command, *, directives_edit=None, cameras=False) -> _Sta
         from pydrake.systems.sensors import ApplyCameraConfig
         for config in scenario.cameras.values():
             ApplyCameraConfig(config=config, builder=builder, lcm_buses=lcms)
-    source = builder.AddSystem(iiwa_command)
-    builder.Connect(source.get_output_port(), builder.GetSubsystemByName("iiwa").GetInputPort("position"))
+    if iiwa_command is not None:
+        source = builder.AddSystem(iiwa_command)
+        builder.Connect(source.get_output_port(), builder.GetSubsystemByName("iiwa").GetInputPort("position"))
     return _Station(builder.Build(), plant, wsg_lcm, scenario)
 
 
@@ -242,15 +243,12 @@ def test_wsg_opening_range_and_grasp_frame():
     context = plant.CreateDefaultContext()
     # The pads' inner faces are at x = q_left and x = q_right: the gap equals the opening.
     plant.SetPositions(context, wsg, [-0.02, 0.03])
-    inspector = plant.GetMultibodyPlant if False else None  # noqa: F841 (readability)
-    body = plant.GetFrameByName("body", wsg)
     X_7G = plant.GetFrameByName("grasp_frame", wsg).CalcPose(context, plant.GetFrameByName("iiwa_link_7"))
     task = _task()
     np.testing.assert_allclose(X_7G.translation(), task["X_7G"]["translation"], atol=1e-9)
     np.testing.assert_allclose(
         X_7G.rotation().matrix(),
         RotationMatrix(RollPitchYaw(np.deg2rad(task["X_7G"]["rpy_deg"]))).matrix(), atol=1e-9)
-    del body
 
 
 def test_task_geometry_matches_models():
@@ -400,3 +398,66 @@ def test_wsg_grasps_brick_on_table_and_lifts_it():
     X_GB_lifted = G.CalcPoseInWorld(context).InvertAndCompose(brick.EvalPoseInWorld(context))
     slip = np.linalg.norm(X_GB_lifted.translation() - X_GB_closed.translation())
     assert slip < 0.005
+
+
+def test_iiwa_driver_over_lcm_tracks_commands():
+    """The hardware-interface path: IiwaDriver on a real (in-process) LCM bus, as `lcdp deploy`
+    and `lcdp sim-robot` use it: IIWA_COMMAND in, IIWA_STATUS out."""
+    lcm = DrakeLcm(f"memq://lcdp_test_iiwa_{id(object())}")
+    station = _build_station(None, iiwa_lcm=lcm)
+    statuses = []
+    lcm.Subscribe("IIWA_STATUS", lambda data: statuses.append(lcmt_iiwa_status.decode(data)))
+    sim = station.simulator()
+    context = station.plant_context(sim)
+    iiwa = station.plant.GetModelInstanceByName("iiwa")
+    q_neutral = np.array(_task()["q_neutral"])
+    sim.AdvanceTo(0.2)  # no command yet: the driver holds the measured position
+    np.testing.assert_allclose(station.plant.GetPositions(context, iiwa), q_neutral, atol=1e-3)
+    q_target = q_neutral + [0.2, 0.1, 0, 0.1, 0, -0.1, 0.3]
+    msg = lcmt_iiwa_command()
+    msg.utime = 1
+    msg.num_joints = 7
+    msg.joint_position = list(q_target)
+    msg.num_torques = 0
+    msg.joint_torque = []
+    lcm.Publish("IIWA_COMMAND", msg.encode())
+    lcm.HandleSubscriptions(0)
+    sim.AdvanceTo(2.0)
+    lcm.HandleSubscriptions(0)
+    np.testing.assert_allclose(station.plant.GetPositions(context, iiwa), q_target, atol=0.01)
+    assert statuses and statuses[-1].num_joints == 7
+    np.testing.assert_allclose(statuses[-1].joint_position_commanded, q_target, atol=1e-9)
+
+
+def test_cameras_render_and_scene_is_mirror_symmetric():
+    """Both cameras render 128x128 at q_neutral. With the brick out of sight the scene is its own
+    mirror image about y = 0, so each image matches its left-right flip (up to edge aliasing);
+    with the brick on the left mat it does not (the check can fail)."""
+
+    def asymmetry(rgb):
+        # 4x4-block means hide one-pixel edge aliasing; the brick spans several blocks.
+        low = rgb.astype(float).reshape(32, 4, 32, 4, 3).mean(axis=(1, 3))
+        return np.abs(low - low[:, ::-1]).max()
+
+    q_neutral = np.array(_task()["q_neutral"])
+    station = _build_station(ConstantVectorSource(q_neutral), cameras=True)
+    sim = station.simulator()
+    station.command_wsg(0.08)  # open symmetrically (the driver's default command is 20 mm)
+    sim.AdvanceTo(0.5)
+    context = sim.get_mutable_context()
+    brick = station.plant.GetBodyByName("brick")
+
+    def render(name):
+        sensor = station.diagram.GetSubsystemByName(f"rgbd_sensor_{name}")
+        image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
+        return np.asarray(image.data)[:, :, :3].copy()
+
+    with_brick = {name: render(name) for name in ("overhead", "wrist")}
+    station.plant.SetFreeBodyPose(
+        station.plant.GetMyMutableContextFromRoot(context), brick, RigidTransform([0.55, 0.0, -1.0]))
+    for name in ("overhead", "wrist"):
+        rgb = render(name)
+        assert rgb.shape == (128, 128, 3)
+        assert rgb.std() > 5  # not blank
+        assert asymmetry(rgb) < 80, name
+        assert asymmetry(with_brick[name]) > 100, name
