@@ -7,6 +7,7 @@ Everything is loaded from the ``models/`` folder next to this file through a Pac
 
 
 import time
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,9 +20,10 @@ from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_schunk_wsg_command  
 from pydrake.common.yaml import yaml_load_file, yaml_load_typed  # noqa: E402
 from pydrake.lcm import DrakeLcm  # noqa: E402
 from pydrake.manipulation import (  # noqa: E402
-    ApplyDriverConfig,
+    ApplyDriverConfigs,
     IiwaDriver,
     SchunkWsgDriver,
+    ZeroForceDriver,
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix  # noqa: E402
 from pydrake.multibody.inverse_kinematics import InverseKinematics  # noqa: E402
@@ -61,6 +63,8 @@ class _Scenario:
     directives: list[ModelDirective] = field(default_factory=list)
     plant_config: MultibodyPlantConfig = field(default_factory=MultibodyPlantConfig)
     cameras: dict[str, CameraConfig] = field(default_factory=dict)
+    model_drivers: dict[str, typing.Union[IiwaDriver, SchunkWsgDriver, ZeroForceDriver]] = field(
+        default_factory=dict)
 
 
 def _scenario() -> _Scenario:
@@ -118,10 +122,12 @@ def _build_station(iiwa_command, *, directives_edit=None, cameras=False, iiwa_lc
     lcms.Add("default", iiwa_lcm if iiwa_lcm is not None else DrakeLcm("memq://null"))
     wsg_lcm = DrakeLcm(f"memq://lcdp_test_wsg_{id(builder)}")
     lcms.Add("wsg", wsg_lcm)
-    ApplyDriverConfig(
-        IiwaDriver(hand_model_name="wsg", control_mode="position_only"),
-        "iiwa", plant, models, lcms, builder)
-    ApplyDriverConfig(SchunkWsgDriver(lcm_bus="wsg"), "wsg", plant, models, lcms, builder)
+    # The scenario's own driver configs; only the WSG's bus is moved to a bus we can publish on.
+    drivers = scenario.model_drivers
+    assert drivers["iiwa"].control_mode == "position_only" and drivers["iiwa"].hand_model_name == "wsg"
+    drivers["wsg"].lcm_bus = "wsg"
+    ApplyDriverConfigs(driver_configs=drivers, sim_plant=plant, models_from_directives=added,
+                       lcm_buses=lcms, builder=builder)
     if cameras:
         from pydrake.systems.sensors import ApplyCameraConfig
         for config in scenario.cameras.values():

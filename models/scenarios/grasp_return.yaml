@@ -79,6 +79,24 @@ plant_config:
   contact_model: hydroelastic_with_fallback
   discrete_contact_approximation: lagged
 
+# Drake's drivers, as in the manipulation course's hardware-station scenarios
+# (schema: dict[str, Union[IiwaDriver, SchunkWsgDriver, ZeroForceDriver]];
+# apply with pydrake.manipulation.ApplyDriverConfigs). Notes:
+#  * Drake 1.51 spells the iiwa mode `position_only` (not `position`).
+#  * With the bus's URL memq://null the IiwaDriver skips LCM and leaves the
+#    SimIiwaDriver's `position` input (system named `iiwa`) for the caller to
+#    connect; with a real bus it listens on IIWA_COMMAND and holds the
+#    measured position until the first command.
+#  * SchunkWsgDriver always goes through LCM (SCHUNK_WSG_COMMAND); before any
+#    message it commands a 20 mm opening at 40 N.
+model_drivers:
+  iiwa: !IiwaDriver
+    hand_model_name: wsg
+    control_mode: position_only
+    lcm_bus: default
+  wsg: !SchunkWsgDriver
+    lcm_bus: default
+
 cameras:
   overhead:
     name: overhead
