@@ -9,6 +9,13 @@
 `wrist_image` (uint8 H x W x 3). `info` holds the time, the step, the task monitor's outcome so far,
 whether the episode is over and why, and how many actions were clipped to the workspace.
 The diagram (`env.diagram`) stays available so other code can wire into the same scene.
+
+A scene provides: `spec` (TaskSpec), `diagram` (input port `action`; output ports `proprio`,
+`state` and, with `cameras`, `<camera>_image`), `plant`, `cameras`, `control_period`,
+`sample_initial_condition(rng, mode)`, `set_initial_condition(root_context, ic)`,
+`initial_action(ic)` (the action that holds the robot where it starts), `prepare_action(a)`
+(returns the command sent to the diagram and whether it had to be clipped), `new_monitor(mode)`,
+`update_monitor(monitor, t, obs)` and `robot_and_command(frames)` (for the memory gap).
 """
 
 from __future__ import annotations
@@ -55,14 +62,13 @@ class Env:
         self.context.SetTime(0.0)
         self.diagram.SetDefaultContext(self.context)
         self.scene.set_initial_condition(self.context, initial_condition)
-        self._hold_action = np.asarray(initial_condition.robot_xy, dtype=float)
-        self._action_port.FixValue(self.context, self._hold_action)
+        self._action_port.FixValue(self.context, self.scene.initial_action(initial_condition))
         self.simulator.Initialize()
         self.monitor = self.scene.new_monitor(initial_condition.mode)
         self._step = 0
         self._clipped = 0
         obs = self.observe()
-        self.scene.update_monitor(self.monitor, self.time, obs["state"])
+        self.scene.update_monitor(self.monitor, self.time, obs)
         return obs, self._info()
 
     def step(self, action):
@@ -75,14 +81,13 @@ class Env:
             )
         if not np.all(np.isfinite(a)):
             raise InvalidActionError(f"step {self._step}: action {a.tolist()} is not finite")
-        clipped = self.scene.workspace.clip(a)
-        if not np.array_equal(clipped, a):
-            self._clipped += 1
-        self._action_port.FixValue(self.context, clipped)
+        command, was_clipped = self.scene.prepare_action(a)
+        self._clipped += int(was_clipped)
+        self._action_port.FixValue(self.context, command)
         self._step += 1
         self.simulator.AdvanceTo(self._step * self.scene.control_period)
         obs = self.observe()
-        self.scene.update_monitor(self.monitor, self.time, obs["state"])
+        self.scene.update_monitor(self.monitor, self.time, obs)
         return obs, self._info()
 
     def observe(self) -> dict[str, np.ndarray]:

@@ -200,6 +200,13 @@ class PushScene:
             joint.set_translation(plant_context, value)
             joint.set_translation_rate(plant_context, 0.0)
 
+    def initial_action(self, ic: PlanarInitialCondition) -> np.ndarray:
+        return np.asarray(ic.robot_xy, dtype=float)
+
+    def prepare_action(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        clipped = self.workspace.clip(action)
+        return clipped, not np.array_equal(clipped, action)
+
     # ---- task logic ----------------------------------------------------------------------------
     def new_monitor(self, mode: str):
         if self.spec.name == "push-t":
@@ -213,7 +220,8 @@ class PushScene:
     def object_polygon(self, state: np.ndarray) -> shapely.Polygon:
         return place(self.object_footprint, state[0], state[1], state[2])
 
-    def update_monitor(self, monitor, t: float, state: np.ndarray) -> None:
+    def update_monitor(self, monitor, t: float, obs: dict) -> None:
+        state = obs["state"]
         poly = self.object_polygon(state)
         dropped = not self.table.contains(shapely.Point(state[0], state[1]))
         if self.spec.name == "push-t":

@@ -50,7 +50,7 @@ def test_block_on_marker_counts_and_shift_gives_analytic_overlap(push_return):
     assert env._info()["events"] == []
     # Center, then a block set on its own spawn marker: that is a return to the side it came from.
     env.monitor.update(1.0, at_center=True, at_spawn=None, at_neutral=True, dropped=False)
-    env.scene.update_monitor(env.monitor, 2.0, np.array([cx, cy, 0.0, 0.2, -0.2], dtype=np.float32))
+    env.scene.update_monitor(env.monitor, 2.0, {"state": np.array([cx, cy, 0.0, 0.2, -0.2], dtype=np.float32)})
     assert env.monitor.returned_to == "left" and env.monitor.task_success
 
 
