@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # name -> (module, one-line help)
@@ -62,6 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return 130
+    except (ValueError, FileNotFoundError, PermissionError) as err:
+        # Bad input (a wrong path, a foreign dataset, an invalid setting) is reported as a message;
+        # LCDP_DEBUG=1 shows the traceback.
+        if os.environ.get("LCDP_DEBUG"):
+            raise
+        print(f"lcdp {name}: error: {err}", file=sys.stderr)
+        return 2
     return int(code or 0)
 
 
