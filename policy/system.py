@@ -1,0 +1,185 @@
+"""`DiffusionPolicySystem`: a diffusion policy as a Drake LeafSystem, for simulation and hardware alike.
+
+Ports: inputs `overhead_image`, `wrist_image` (ImageRgba8U) and `proprio` for image policies, or
+`state` and `proprio` for state policies; output `action`.
+
+All mutable state lives in the context (discrete state), updated by one periodic event at the
+policy rate:
+  ring     the last up-to-92 per-frame embeddings; each incoming frame is encoded exactly once
+  count    frames seen this episode (the ring's write position is count mod 92)
+  queue    the actions of the current chunk still to execute, and how many were taken
+  executed the actions actually executed (for past-token verification)
+  action   the action being output
+  trial    noise seed and replan counter, so sampling is reproducible per trial
+At each tick the new frame is encoded and pushed; every `n_action_steps` ticks the denoiser gets the
+last m embeddings (m = the run's context; at an episode start the oldest frame is repeated, as
+training padded episode starts) and its chunk refills the queue. A 13-wide action leaves with its
+rotation projected onto the nearest rotation matrix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageRgba8U
+
+RING_CAPACITY = 92
+
+
+def nearest_rotation(m: np.ndarray) -> np.ndarray:
+    """The rotation matrix nearest (Frobenius) to a 3 x 3 matrix."""
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def project_action_rotation(action: np.ndarray) -> np.ndarray:
+    """For 13-wide actions (xyz, row-major rotation, gripper), make the rotation part proper."""
+    if action.shape[-1] != 13:
+        return action
+    out = np.array(action, dtype=float, copy=True)
+    out[3:12] = nearest_rotation(out[3:12].reshape(3, 3)).reshape(9)
+    return out
+
+
+class DiffusionPolicySystem(LeafSystem):
+    def __init__(self, policy, *, period: float = 0.1, context: int | None = None,
+                 n_action_steps: int | None = None, verify: int = 0, num_inference_steps: int | None = None):
+        super().__init__()
+        cfg = policy.cfg
+        self.policy = policy.eval()
+        self.context_length = int(context or cfg.context)
+        lo, hi = int(cfg.min_context), int(cfg.context)
+        if self.context_length > RING_CAPACITY:
+            raise ValueError(f"context {self.context_length} is longer than the policy system's "
+                             f"{RING_CAPACITY}-frame ring buffer")
+        if not lo <= self.context_length <= hi:
+            raise ValueError(f"context {self.context_length} is outside this checkpoint's trained range "
+                             f"{lo}..{hi}" + ("" if lo < hi else " (trained with a fixed history)"))
+        self.n_action_steps = int(n_action_steps or cfg.n_action_steps)
+        chunk = policy.chunk_length(self.context_length)
+        start = policy.action_start(self.context_length)
+        if start + self.n_action_steps > chunk:
+            raise ValueError(f"n_action_steps {self.n_action_steps} runs past the chunk ({chunk} actions, "
+                             f"the current one at index {start})")
+        self.verify = int(verify)
+        self.num_inference_steps = num_inference_steps
+        self.frame_dim = int(policy.frame_dim)
+        self.action_dim = int(policy.action_dim)
+        self.obs_keys = list(policy.obs_keys())
+        self.chunk_start = start
+        self.encoded_frames = 0  # diagnostics only (counts encoder calls in this process)
+
+        self._inputs = {}
+        for key in self.obs_keys:
+            if key.endswith("_image"):
+                self._inputs[key] = self.DeclareAbstractInputPort(key, AbstractValue.Make(ImageRgba8U()))
+            else:
+                dim = policy.proprio_dim if key == "proprio" else policy.state_dim
+                self._inputs[key] = self.DeclareVectorInputPort(key, dim)
+        a = self.action_dim
+        self._ring = self.DeclareDiscreteState(RING_CAPACITY * self.frame_dim)
+        self._count = self.DeclareDiscreteState(1)
+        self._queue = self.DeclareDiscreteState(self.n_action_steps * a + 1)  # actions, then #taken
+        self._executed = self.DeclareDiscreteState(RING_CAPACITY * a)
+        self._action = self.DeclareDiscreteState(a)
+        self._trial = self.DeclareDiscreteState(3)  # noise seed, replans so far, invalid actions
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("action", self._action)
+
+    # ---- per trial ------------------------------------------------------------------------------
+    def reset_trial(self, context, *, seed: int, initial_condition=None, initial_action=None) -> None:
+        """Fresh episode: empty buffers, noise seeded by `seed`; hold `initial_action` until the first tick."""
+        context.get_mutable_discrete_state(self._count).SetFromVector([0.0])
+        queue = np.zeros(self.n_action_steps * self.action_dim + 1)
+        queue[-1] = self.n_action_steps  # empty: replan at the first tick
+        context.get_mutable_discrete_state(self._queue).SetFromVector(queue)
+        context.get_mutable_discrete_state(self._trial).SetFromVector([float(seed), 0.0, 0.0])
+        if initial_action is not None:
+            context.get_mutable_discrete_state(self._action).SetFromVector(np.asarray(initial_action, dtype=float))
+
+    def invalid_actions(self, context) -> int:
+        return int(context.get_discrete_state(self._trial).get_value()[2])
+
+    def frames_seen(self, context) -> int:
+        return int(context.get_discrete_state(self._count).get_value()[0])
+
+    def window(self, context, m: int | None = None) -> np.ndarray:
+        """The m x frame_dim embeddings the denoiser gets now (oldest first, start padded)."""
+        m = m or self.context_length
+        count = self.frames_seen(context)
+        ring = context.get_discrete_state(self._ring).get_value().reshape(RING_CAPACITY, self.frame_dim)
+        times = np.maximum(np.arange(count - m, count), 0)
+        return ring[times % RING_CAPACITY]
+
+    # ---- the periodic update ----------------------------------------------------------------------
+    def _read_frame(self, context) -> dict:
+        frame = {}
+        for key, port in self._inputs.items():
+            value = port.Eval(context)
+            frame[key] = np.array(value.data[:, :, :3]) if key.endswith("_image") else np.asarray(value, np.float32)
+        return frame
+
+    def _generator(self, seed: int, replan: int) -> torch.Generator:
+        return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(replan)) % (2**63))
+
+    def _update(self, context, state) -> None:
+        a = self.action_dim
+        count = self.frames_seen(context)
+        embedding = self.policy.encode_frame(self._read_frame(context)).detach().cpu().numpy().reshape(-1)
+        self.encoded_frames += 1
+        ring = state.get_mutable_discrete_state(self._ring).get_mutable_value()
+        slot = count % RING_CAPACITY
+        ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
+        count += 1
+        state.get_mutable_discrete_state(self._count).SetFromVector([float(count)])
+
+        queue = state.get_mutable_discrete_state(self._queue).get_mutable_value()
+        trial = state.get_mutable_discrete_state(self._trial).get_mutable_value()
+        if int(queue[-1]) >= self.n_action_steps:
+            window = torch.from_numpy(self._window_from(ring, count)).float()
+            chunk = self._sample(window, context, int(trial[0]), int(trial[1]), count)
+            trial[1] += 1
+            steps = chunk[self.chunk_start : self.chunk_start + self.n_action_steps]
+            queue[:-1] = steps.reshape(-1)
+            queue[-1] = 0
+        action = queue[int(queue[-1]) * a : (int(queue[-1]) + 1) * a].copy()
+        queue[-1] += 1
+        if not np.all(np.isfinite(action)):
+            trial[2] += 1  # hold the previous action; the runner ends the trial
+            return
+        action = project_action_rotation(action)
+        state.get_mutable_discrete_state(self._action).SetFromVector(action)
+        executed = state.get_mutable_discrete_state(self._executed).get_mutable_value()
+        slot = (count - 1) % RING_CAPACITY
+        executed[slot * a : (slot + 1) * a] = action
+
+    def _window_from(self, ring: np.ndarray, count: int) -> np.ndarray:
+        m = self.context_length
+        times = np.maximum(np.arange(count - m, count), 0)
+        return ring.reshape(RING_CAPACITY, self.frame_dim)[times % RING_CAPACITY]
+
+    def _sample(self, window: torch.Tensor, context, seed: int, replan: int, count: int) -> np.ndarray:
+        generator = self._generator(seed, replan)
+        if self.verify <= 1:
+            chunk = self.policy.predict_from_embeddings(window, generator=generator,
+                                                        num_inference_steps=self.num_inference_steps)
+            return chunk.detach().cpu().numpy()
+        # Past-token verification: sample K chunks, keep the one whose predicted past actions best
+        # match the actions actually executed at those times.
+        batch = window[None].expand(self.verify, -1, -1)
+        chunks = self.policy.predict_from_embeddings(batch, generator=generator,
+                                                     num_inference_steps=self.num_inference_steps)
+        chunks = chunks.detach().cpu().numpy()
+        known = min(self.chunk_start, count - 1)  # executed actions before the newest frame
+        if known <= 0:
+            return chunks[0]
+        a = self.action_dim
+        executed = context.get_discrete_state(self._executed).get_value().reshape(RING_CAPACITY, a)
+        times = np.arange(count - 1 - known, count - 1)
+        actual = executed[times % RING_CAPACITY]
+        predicted = chunks[:, self.chunk_start - known : self.chunk_start]
+        errors = ((predicted - actual[None]) ** 2).sum(axis=(1, 2))
+        return chunks[int(np.argmin(errors))]
