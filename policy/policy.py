@@ -1,0 +1,314 @@
+"""The policy class: normaliser + observation encoder + a pluggable denoiser + diffusers schedulers.
+
+Per-frame embedding (what `encode_frame` returns, what the LeafSystem's ring buffer holds, and what
+the denoisers condition on):
+
+* `obs: image`  [camera features (feature_dim each, cameras in task order), normalised proprio]
+                -> 2 x 64 + P numbers for the usual two cameras;
+* `obs: state`  [normalised state, normalised proprio] (no learned encoder; S + P numbers).
+
+The action chunk: P = min(m, T_p^past) past actions, the last of which is the action at the newest
+observed frame, then the future; length `horizon_for(P)` (see config.py). `action_start(m)` is the
+index of the action to execute first (P - 1); `n_action_steps` (8) of them are executed per replan.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+import torch.nn as nn
+from diffusers import DDIMScheduler, DDPMScheduler
+
+from .config import PolicyConfig, horizon_for
+from .denoisers import DiT, build_denoiser
+from .encoder import ImageEncoder, crop_tensor_center
+
+LOWDIM = ("proprio", "state", "action")
+
+
+class Normalizer(nn.Module):
+    """Min-max to [-1, 1] per dimension. Dimensions with (almost) zero range map to 0 at their value."""
+
+    def __init__(self, dims: Mapping[str, int]):
+        super().__init__()
+        self.keys = [k for k in LOWDIM if dims.get(k)]
+        for k in self.keys:
+            self.register_buffer(f"{k}_min", torch.zeros(dims[k]))
+            self.register_buffer(f"{k}_max", torch.ones(dims[k]))
+
+    def fit(self, stats: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+        for k, (lo, hi) in stats.items():
+            if k in self.keys:
+                getattr(self, f"{k}_min").copy_(torch.as_tensor(lo, dtype=torch.float32))
+                getattr(self, f"{k}_max").copy_(torch.as_tensor(hi, dtype=torch.float32))
+
+    def _scale(self, k: str) -> tuple[torch.Tensor, torch.Tensor]:
+        lo, hi = getattr(self, f"{k}_min"), getattr(self, f"{k}_max")
+        rng = hi - lo
+        flat = rng < 1e-6
+        half = torch.where(flat, torch.ones_like(rng), rng / 2.0)
+        center = torch.where(flat, lo, (hi + lo) / 2.0)
+        return center, half
+
+    def normalize(self, k: str, x: torch.Tensor) -> torch.Tensor:
+        center, half = self._scale(k)
+        return (x - center) / half
+
+    def unnormalize(self, k: str, x: torch.Tensor) -> torch.Tensor:
+        center, half = self._scale(k)
+        return x * half + center
+
+
+def task_spec_from_attrs(attrs: Mapping[str, Any]) -> dict:
+    """The part of a dataset's task metadata a policy needs (and stores in its checkpoint)."""
+    for key in ("task", "dims"):
+        if key not in attrs:
+            raise ValueError(f"dataset attributes lack {key!r}; cannot tell the task's shapes")
+    return {
+        "task": attrs["task"],
+        "dims": {k: (int(v) if v is not None else None) for k, v in dict(attrs["dims"]).items()},
+        "cameras": list(attrs.get("cameras", ["overhead", "wrist"])),
+        "image_shape": list(attrs.get("image_shape", [128, 128, 3])),
+        "fps": attrs.get("fps", 10),
+        "modes": list(attrs.get("modes", [])),
+    }
+
+
+class DiffusionPolicy(nn.Module):
+    def __init__(self, cfg: PolicyConfig, task: Mapping[str, Any]):
+        super().__init__()
+        self.cfg = cfg.resolved()
+        self.task = dict(task)
+        cfg = self.cfg
+        dims = self.task["dims"]
+        self.action_dim = int(dims["action"])
+        self.proprio_dim = int(dims["proprio"])
+        self.cameras = list(self.task["cameras"])
+        norm_dims = {"action": self.action_dim, "proprio": self.proprio_dim}
+        if cfg.obs == "state":
+            if not dims.get("state"):
+                raise ValueError(f"task {self.task['task']!r}: obs 'state' needs dims['state'] (pass --data)")
+            self.state_dim = int(dims["state"])
+            norm_dims["state"] = self.state_dim
+            self.encoder = None
+            self.image_feature_dim = 0
+            self.frame_dim = self.state_dim + self.proprio_dim
+        else:
+            self.encoder = ImageEncoder(self.cameras, cfg.resnet_width, cfg.keypoints, cfg.feature_dim)
+            self.image_feature_dim = self.encoder.out_dim
+            self.frame_dim = self.image_feature_dim + self.proprio_dim
+            h, w = self.task["image_shape"][:2]
+            self.crop = tuple(cfg.crop_shape) if cfg.crop_shape else (round(h * 7 / 8), round(w * 7 / 8))
+            if self.crop[0] > h or self.crop[1] > w:
+                raise ValueError(f"crop {self.crop} is larger than the images {h}x{w}")
+        self.normalizer = Normalizer(norm_dims)
+        self.denoiser = build_denoiser(cfg, self.action_dim, self.frame_dim)
+        sched = dict(num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule,
+                     clip_sample=True, prediction_type="epsilon")
+        self.train_scheduler = DDPMScheduler(**sched, variance_type="fixed_small")
+        self.sample_scheduler = DDIMScheduler(**sched, set_alpha_to_one=True, steps_offset=0)
+
+    # ----------------------------------------------------------------- sizes
+    def param_counts(self) -> dict[str, int]:
+        enc = sum(p.numel() for p in self.encoder.parameters()) if self.encoder is not None else 0
+        den = sum(p.numel() for p in self.denoiser.parameters())
+        return {"encoder_params": enc, "denoiser_params": den, "total_params": enc + den}
+
+    def action_start(self, m: int | None = None) -> int:
+        """Index in the predicted chunk of the action for the newest observed frame."""
+        return self.cfg.past_for(m or self.cfg.context) - 1
+
+    def executable(self, chunk: torch.Tensor, m: int | None = None, n: int | None = None) -> torch.Tensor:
+        """The actions to execute now: n (default n_action_steps) from action_start(m)."""
+        s = self.action_start(m)
+        return chunk[..., s : s + (n or self.cfg.n_action_steps), :]
+
+    # ----------------------------------------------------------------- frames
+    def image_features(self, images: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Cropped uint8 images, N x h x w x 3 per camera -> N x image_feature_dim."""
+        return self.encoder(images)
+
+    def frame_embedding(self, obs: Mapping[str, torch.Tensor], image_emb: torch.Tensor | None = None) -> torch.Tensor:
+        """Flat batch of frames (N leading) -> N x frame_dim. Images must already be cropped."""
+        proprio = self.normalizer.normalize("proprio", obs["proprio"].to(torch.float32))
+        if self.cfg.obs == "state":
+            state = self.normalizer.normalize("state", obs["state"].to(torch.float32))
+            return torch.cat([state, proprio], dim=-1)
+        if image_emb is None:
+            image_emb = self.image_features({f"{c}_image": obs[f"{c}_image"] for c in self.cameras})
+        return torch.cat([image_emb.to(proprio.dtype), proprio], dim=-1)
+
+    def obs_keys(self) -> list[str]:
+        if self.cfg.obs == "state":
+            return ["state", "proprio"]
+        return [f"{c}_image" for c in self.cameras] + ["proprio"]
+
+    def _as_tensors(self, obs: Mapping[str, Any], lead: int) -> tuple[dict[str, torch.Tensor], tuple]:
+        """Convert an observation mapping to tensors, folding `lead` leading dims into one."""
+        device = self._device()
+        out, shape = {}, None
+        for k in self.obs_keys():
+            if k not in obs:
+                raise KeyError(f"observation lacks {k!r} (this policy needs {self.obs_keys()})")
+            v = torch.as_tensor(np.asarray(obs[k]) if not isinstance(obs[k], torch.Tensor) else obs[k])
+            is_img = k.endswith("_image")
+            nd = 3 if is_img else 1
+            if v.dim() < nd:
+                raise ValueError(f"observation {k!r} has shape {tuple(v.shape)}")
+            this = tuple(v.shape[: v.dim() - nd])
+            if shape is None:
+                shape = this
+            elif this != shape:
+                raise ValueError(f"observation {k!r} has leading shape {this}, others {shape}")
+            v = v.reshape(-1, *v.shape[v.dim() - nd :]).to(device)
+            if is_img:
+                v = crop_tensor_center(v, *self.crop)
+            out[k] = v
+        return out, shape
+
+    def _device(self) -> torch.device:
+        return next(self.denoiser.parameters()).device
+
+    @torch.no_grad()
+    def encode_frame(self, obs: Mapping[str, Any]) -> torch.Tensor:
+        """Embed observation frame(s) as at evaluation (center crop).
+
+        obs: `overhead_image`/`wrist_image` uint8 H x W x 3 and `proprio` (P,) for one frame, or any
+        number of leading dims (e.g. N x H x W x 3 and N x P). Returns (..., frame_dim) float32.
+        """
+        flat, lead = self._as_tensors(obs, 0)
+        emb = self.frame_embedding(flat)
+        return emb.reshape(*lead, self.frame_dim)
+
+    # ----------------------------------------------------------------- training
+    def denoise(self, sample: torch.Tensor, timesteps: torch.Tensor, frames: torch.Tensor, past: int) -> torch.Tensor:
+        if isinstance(self.denoiser, DiT):
+            return self.denoiser(sample, timesteps, frames, past)
+        return self.denoiser(sample, timesteps, frames)
+
+    def compute_loss(self, batch: Mapping[str, torch.Tensor], noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
+        """Epsilon-prediction MSE for one batch.
+
+        batch: `action` B x L x A (raw units), `past` (int P), and per frame B x m x ...: `proprio`
+        plus either cropped images / `state`, or `image_emb` (B x m x image_feature_dim, cached).
+        """
+        action = batch["action"]
+        b, m = batch["proprio"].shape[:2]
+        flat = {k: v.reshape(b * m, *v.shape[2:]) for k, v in batch.items()
+                if k in ("proprio", "state", "overhead_image", "wrist_image")}
+        image_emb = batch.get("image_emb")
+        if image_emb is not None:
+            image_emb = image_emb.reshape(b * m, -1)
+        frames = self.frame_embedding(flat, image_emb).reshape(b, m, self.frame_dim)
+        x0 = self.normalizer.normalize("action", action)
+        noisy = self.train_scheduler.add_noise(x0, noise, timesteps)
+        pred = self.denoise(noisy, timesteps, frames, int(batch["past"]))
+        return torch.mean((pred - noise) ** 2)
+
+    def forward(self, batch, noise, timesteps):  # DDP wraps forward: training loss
+        return self.compute_loss(batch, noise, timesteps)
+
+    # ----------------------------------------------------------------- sampling
+    def _fit_context(self, frames: torch.Tensor) -> torch.Tensor:
+        m = frames.shape[1]
+        if m > self.cfg.context:
+            return frames[:, -self.cfg.context :]
+        need = self.cfg.min_context
+        if m < need:  # too short a history: repeat the oldest frame, as training pads episode starts
+            frames = torch.cat([frames[:, :1].expand(-1, need - m, -1), frames], dim=1)
+        return frames
+
+    def chunk_length(self, m: int) -> int:
+        return horizon_for(self.cfg.past_for(m))
+
+    @torch.no_grad()
+    def predict_from_embeddings(self, embeddings: torch.Tensor, *, generator: torch.Generator | None = None,
+                                noise: torch.Tensor | None = None, num_inference_steps: int | None = None,
+                                raw: bool = False) -> torch.Tensor:
+        """DDIM-sample an action chunk from per-frame embeddings.
+
+        embeddings: m x frame_dim (oldest first) or B x m x frame_dim. More than T_o frames: the last
+        T_o are used; fewer than the policy's minimum context: the oldest is repeated (as at episode
+        starts in training). noise: the initial sample, (B x) L x A with L = chunk_length(m);
+        otherwise drawn from `generator`. Returns the chunk in action units, (B x) L x A (normalised
+        if raw=True).
+        """
+        unbatched = embeddings.dim() == 2
+        frames = embeddings[None] if unbatched else embeddings
+        frames = self._fit_context(frames.to(self._device(), torch.float32))
+        b, m = frames.shape[:2]
+        past = self.cfg.past_for(m)
+        length = horizon_for(past)
+        shape = (b, length, self.action_dim)
+        if noise is None:
+            x = torch.randn(shape, generator=generator, device=generator.device if generator is not None else "cpu")
+        else:
+            x = noise[None] if noise.dim() == 2 else noise
+            if tuple(x.shape) != shape:
+                raise ValueError(f"noise has shape {tuple(x.shape)}, expected {shape}")
+        x = x.to(self._device(), torch.float32)
+        sched = self.sample_scheduler
+        sched.set_timesteps(num_inference_steps or self.cfg.num_inference_steps)
+        for t in sched.timesteps:
+            eps = self.denoise(x, t.expand(b).to(x.device), frames, past)
+            x = sched.step(eps, t, x).prev_sample
+        out = x if raw else self.normalizer.unnormalize("action", x)
+        return out[0] if unbatched else out
+
+    @torch.no_grad()
+    def predict_action(self, obs_window: Mapping[str, Any], *, generator: torch.Generator | None = None,
+                       noise: torch.Tensor | None = None, num_inference_steps: int | None = None) -> torch.Tensor:
+        """Action chunk from an observation window: each key m x ... (oldest first) or B x m x ...
+
+        Equivalent to encode_frame on every frame, then predict_from_embeddings.
+        """
+        key = self.obs_keys()[0]
+        batched = np.ndim(obs_window[key]) == (5 if key.endswith("_image") else 3)
+        emb = self.encode_frame(obs_window)
+        if not batched:
+            emb = emb[None]
+        if noise is not None and not batched and noise.dim() == 2:
+            noise = noise[None]
+        out = self.predict_from_embeddings(emb, generator=generator, noise=noise, num_inference_steps=num_inference_steps)
+        return out[0] if not batched else out
+
+    # ----------------------------------------------------------------- encoder freezing
+    def freeze_encoder(self) -> None:
+        if self.encoder is not None:
+            for p in self.encoder.parameters():
+                p.requires_grad_(False)
+
+
+class EMA:
+    """Exponential moving average of a model's weights (power-law warm-up, as in Diffusion Policy)."""
+
+    def __init__(self, model: nn.Module, power: float = 0.75, max_decay: float = 0.9999):
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.power, self.max_decay = power, max_decay
+        self.updates = 0
+
+    def decay(self) -> float:
+        step = self.updates - 1
+        if step <= 0:
+            return 0.0
+        return min(self.max_decay, 1.0 - (1.0 + step) ** -self.power)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        d = self.decay()
+        src = dict(model.named_parameters())
+        for name, p in self.model.named_parameters():
+            q = src[name].detach()
+            if not src[name].requires_grad:
+                p.copy_(q)
+            else:
+                p.mul_(d).add_(q, alpha=1.0 - d)
+        src_b = dict(model.named_buffers())
+        for name, b in self.model.named_buffers():
+            b.copy_(src_b[name])
