@@ -1,0 +1,280 @@
+"""Training windows, the variable-history schedule and the frozen-encoder embedding cache.
+
+A window ends at an observation frame k of an episode [s, e) (every k in the episode is a window):
+observations o[k-m+1 .. k] and actions a[k-P+1 .. k+F], P = min(m, T_p^past), P + F = horizon_for(P).
+Indices outside the episode are clamped to its first / last frame (edge padding by repetition).
+Low-dim arrays (proprio, state, action: a few MB) are read into memory once; images are read from the
+zarr arrays per window, only the frames the window needs.
+
+Randomness is a pure function of (seed, step, stream): `step_rng(seed, step, stream)`. The batch a
+step trains on, its random crops, its context length m and its diffusion noise therefore do not
+depend on what ran before, which makes `--resume` exact and lets loader threads work ahead.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..datagen.dataset import Dataset
+from .config import ConfigError, horizon_for
+
+# stream ids for step_rng
+STREAM_HISTORY = 1  # the context length m (shared by every DDP rank)
+STREAM_BATCH = 2  # windows and crops (+ rank)
+STREAM_NOISE = 3  # diffusion noise and timesteps (+ rank)
+STREAM_VAL = 4
+
+
+def step_rng(seed: int, step: int, stream: int, rank: int = 0) -> np.random.Generator:
+    return np.random.default_rng([int(seed), int(step), int(stream), int(rank)])
+
+
+def torch_generator(seed: int, step: int, stream: int, rank: int = 0) -> torch.Generator:
+    s = int(step_rng(seed, step, stream, rank).integers(0, 2**62))
+    g = torch.Generator()
+    g.manual_seed(s)
+    return g
+
+
+# --------------------------------------------------------------------------- variable history
+class HistorySchedule:
+    """rho_i of Algorithm 1 over C = {c, ..., T_o}.
+
+    fixed            m = T_o always.
+    random_sprinkle  m = T_o with probability p, else uniform on {c, ..., T_o - 1} (T_o when c = T_o).
+    progressive      for steps i < S/2 the allowed set is {c, ..., c + j - 1} with
+                     j = 1 + floor(i * |C| / (S/2)) (capped at |C|): the |C| lengths enter one at a time
+                     in ascending order, each stage lasting S / (2|C|) steps; rho_i is uniform on the
+                     allowed set. From step S/2 on: random sprinkle.
+    """
+
+    def __init__(self, kind: str, context: int, min_context: int, total_steps: int, p: float = 0.8):
+        if kind not in ("fixed", "random_sprinkle", "progressive"):
+            raise ConfigError(f"unknown history schedule {kind!r}")
+        if not 1 <= min_context <= context:
+            raise ConfigError(f"min context {min_context} must be in 1..{context}")
+        self.kind, self.context, self.c, self.total, self.p = kind, context, min_context, total_steps, p
+
+    def distribution(self, step: int) -> dict[int, float]:
+        t, c = self.context, self.c
+        if self.kind == "fixed" or c == t:
+            return {t: 1.0}
+        half = self.total / 2.0
+        if self.kind == "progressive" and step < half:
+            n = t - c + 1
+            j = min(n, 1 + int(step * n // half)) if half > 0 else n
+            return {v: 1.0 / j for v in range(c, c + j)}
+        rest = (1.0 - self.p) / (t - c)
+        dist = {v: rest for v in range(c, t)}
+        dist[t] = self.p
+        return dist
+
+    def sample(self, rng: np.random.Generator, step: int) -> int:
+        dist = self.distribution(step)
+        values = np.fromiter(dist.keys(), dtype=np.int64)
+        probs = np.fromiter(dist.values(), dtype=np.float64)
+        return int(rng.choice(values, p=probs / probs.sum()))
+
+
+# --------------------------------------------------------------------------- splits and stats
+def split_episodes(n: int, val_ratio: float, seed: int) -> tuple[list[int], list[int]]:
+    """Episode-level split. At least one validation episode when n >= 2 and val_ratio > 0."""
+    if n == 0:
+        raise ConfigError("the dataset holds no episodes")
+    n_val = int(round(n * val_ratio))
+    if val_ratio > 0 and n >= 2:
+        n_val = min(max(n_val, 1), n - 1)
+    else:
+        n_val = 0
+    perm = np.random.default_rng([int(seed), 12345]).permutation(n)
+    return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
+
+
+def check_dataset(ds: Dataset, needed: list[str], context: int, task: str | None) -> None:
+    missing = [k for k in needed if k not in ds.keys]
+    if missing:
+        raise ConfigError(
+            f"dataset {ds.path} lacks data/{', data/'.join(missing)}, which this policy needs "
+            f"(it needs {', '.join(needed)}; the dataset has {', '.join(ds.keys) or 'nothing'})"
+        )
+    if task is not None and ds.attrs.get("task") != task:
+        raise ConfigError(f"--task {task} but dataset {ds.path} holds task {ds.attrs.get('task')!r}")
+    longest = int(ds.episode_lengths().max()) if ds.n_episodes else 0
+    if context > longest:
+        raise ConfigError(
+            f"context {context} is longer than every episode of {ds.path} (the longest has {longest} frames)"
+        )
+
+
+def lowdim_stats(ds: Dataset, episodes: list[int], keys: list[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for k in keys:
+        arr = np.asarray(ds.array(k)[:], dtype=np.float32)
+        rows = np.concatenate([np.arange(*ds.episode_range(i)) for i in episodes])
+        vals = arr[rows]
+        out[k] = (vals.min(axis=0), vals.max(axis=0))
+    return out
+
+
+# --------------------------------------------------------------------------- windows
+class WindowSource:
+    """Windows over a set of episodes; `load` builds a numpy batch."""
+
+    def __init__(self, ds: Dataset, episodes: list[int], obs_keys: list[str], past_horizon: int,
+                 crop: tuple[int, int] | None = None, image_emb: np.ndarray | None = None):
+        self.ds = ds
+        self.obs_keys = list(obs_keys)
+        self.image_keys = [k for k in obs_keys if k.endswith("_image")]
+        self.past_horizon = past_horizon
+        self.crop = crop
+        self.image_emb = image_emb  # all frames' cached image features, or None
+        low = [k for k in obs_keys if not k.endswith("_image")] + ["action"]
+        self.low = {k: np.asarray(ds.array(k)[:], dtype=np.float32) for k in low}
+        self.images = {k: ds.array(k) for k in self.image_keys} if image_emb is None else {}
+        starts, ends, ks = [], [], []
+        for i in episodes:
+            s, e = ds.episode_range(i)
+            starts.append(np.full(e - s, s))
+            ends.append(np.full(e - s, e))
+            ks.append(np.arange(s, e))
+        self.start = np.concatenate(starts) if starts else np.zeros(0, np.int64)
+        self.end = np.concatenate(ends) if ends else np.zeros(0, np.int64)
+        self.k = np.concatenate(ks) if ks else np.zeros(0, np.int64)
+        if self.image_keys and image_emb is None:
+            h, w = ds.array(self.image_keys[0]).shape[1:3]
+            self.image_hw = (h, w)
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+    def draw(self, rng: np.random.Generator, batch: int, m: int, random_crop: bool) -> dict:
+        """A batch spec: which windows, and the crop offsets of every (window, frame, camera)."""
+        idx = rng.integers(0, len(self), size=batch)
+        offsets = None
+        if random_crop and self.image_keys and self.image_emb is None and self.crop is not None:
+            h, w = self.image_hw
+            ch, cw = self.crop
+            offsets = np.stack([rng.integers(0, h - ch + 1, size=(batch, m, len(self.image_keys))),
+                                rng.integers(0, w - cw + 1, size=(batch, m, len(self.image_keys)))], axis=-1)
+        return {"idx": idx, "m": m, "offsets": offsets}
+
+    def load(self, spec: dict) -> dict:
+        idx, m, offsets = spec["idx"], spec["m"], spec["offsets"]
+        past = min(m, self.past_horizon)
+        length = horizon_for(past)
+        b = len(idx)
+        k = self.k[idx][:, None]
+        s, e = self.start[idx][:, None], self.end[idx][:, None]
+        obs_rows = np.clip(k + np.arange(-m + 1, 1)[None], s, e - 1)  # b x m
+        act_rows = np.clip(k + np.arange(-past + 1, length - past + 1)[None], s, e - 1)  # b x L
+        out = {"past": past, "action": self.low["action"][act_rows]}
+        for key in self.obs_keys:
+            if key in self.low:
+                out[key] = self.low[key][obs_rows]
+        if self.image_emb is not None and self.image_keys:
+            out["image_emb"] = self.image_emb[obs_rows]
+        for c, key in enumerate(self.image_keys if self.image_emb is None else []):
+            arr = self.images[key]
+            h, w = self.image_hw
+            ch, cw = self.crop if self.crop else (h, w)
+            frames = np.empty((b, m, ch, cw, 3), dtype=np.uint8)
+            for i in range(b):
+                lo, hi = int(obs_rows[i, 0]), int(obs_rows[i, -1]) + 1
+                chunk = np.asarray(arr[lo:hi])[obs_rows[i] - lo]  # only the frames this window needs
+                for j in range(m):
+                    if offsets is None:
+                        top, left = (h - ch) // 2, (w - cw) // 2
+                    else:
+                        top, left = offsets[i, j, c]
+                    frames[i, j] = chunk[j, top : top + ch, left : left + cw]
+            out[key] = frames
+        return out
+
+
+def to_torch(batch: dict, device: torch.device) -> dict:
+    out = {}
+    for k, v in batch.items():
+        out[k] = torch.from_numpy(np.ascontiguousarray(v)).to(device) if isinstance(v, np.ndarray) else v
+    return out
+
+
+# --------------------------------------------------------------------------- embedding cache
+def encoder_hash(policy) -> str:
+    """sha256 over the encoder's weights (names, shapes, bytes) and the crop it embeds with."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"crop": list(policy.crop), "cameras": policy.cameras}).encode())
+    for name, t in sorted(policy.encoder.state_dict().items()):
+        h.update(name.encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def cache_path(dataset_path: Path, enc_hash: str) -> Path:
+    return Path(dataset_path).parent / f"{Path(dataset_path).name}.lcdp-emb" / f"{enc_hash[:20]}.safetensors"
+
+
+def _dataset_fingerprint(ds: Dataset) -> str:
+    return hashlib.sha256(ds.episode_ends.astype(np.int64).tobytes()).hexdigest()[:20]
+
+
+@torch.no_grad()
+def compute_image_embeddings(policy, ds: Dataset, device: torch.device, chunk: int = 64,
+                             progress: Callable[[int, int], None] | None = None) -> np.ndarray:
+    """Center-cropped image features of every frame of the dataset (n_frames x image_feature_dim)."""
+    policy.encoder.eval()
+    n = ds.n_frames
+    out = np.empty((n, policy.image_feature_dim), dtype=np.float32)
+    ch, cw = policy.crop
+    arrays = {f"{c}_image": ds.array(f"{c}_image") for c in policy.cameras}
+    for lo in range(0, n, chunk):
+        hi = min(n, lo + chunk)
+        imgs = {}
+        for key, arr in arrays.items():
+            x = np.asarray(arr[lo:hi])
+            h, w = x.shape[1:3]
+            top, left = (h - ch) // 2, (w - cw) // 2
+            imgs[key] = torch.from_numpy(np.ascontiguousarray(x[:, top : top + ch, left : left + cw])).to(device)
+        out[lo:hi] = policy.image_features(imgs).float().cpu().numpy()
+        if progress:
+            progress(hi, n)
+    return out
+
+
+def load_or_build_cache(policy, ds: Dataset, device: torch.device, log=print, build: bool = True) -> tuple[np.ndarray, Path]:
+    """Per-frame embeddings of a frozen encoder, cached beside the dataset keyed by its weights hash."""
+    from safetensors.numpy import load_file, save_file
+
+    enc_hash = encoder_hash(policy)
+    path = cache_path(ds.path, enc_hash)
+    fp = _dataset_fingerprint(ds)
+    if path.is_file():
+        try:
+            from safetensors import safe_open
+
+            with safe_open(str(path), "np") as f:
+                meta = f.metadata() or {}
+            if meta.get("encoder_hash") == enc_hash and meta.get("dataset") == fp:
+                emb = load_file(str(path))["embeddings"]
+                if emb.shape == (ds.n_frames, policy.image_feature_dim):
+                    log(f"embedding cache: using {path}")
+                    return emb, path
+            log(f"embedding cache: {path} is stale (dataset or encoder changed); rebuilding")
+        except Exception as err:  # a corrupt cache is rebuilt, not trusted
+            log(f"embedding cache: {path} unreadable ({err}); rebuilding")
+    if not build:
+        raise FileNotFoundError(path)
+    log(f"embedding cache: encoding {ds.n_frames} frames into {path}")
+    emb = compute_image_embeddings(policy, ds, device)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")
+    save_file({"embeddings": emb}, str(tmp), metadata={"encoder_hash": enc_hash, "dataset": fp,
+                                                        "format": "lcdp-embeddings/1"})
+    tmp.replace(path)
+    return emb, path

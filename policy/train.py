@@ -1,0 +1,441 @@
+"""`lcdp train`: train a diffusion policy on an lcdp dataset.
+
+One plain loop (nanoGPT style): draw the step's context length m, draw and load a batch, one AdamW
+step, the EMA update, logging, and every `--val-every` steps validation + checkpoints. Runs the same
+under `torchrun` (DistributedDataParallel; NCCL on GPUs, gloo on CPU): every rank draws its own part
+of the global batch from its own random stream, all ranks share m; rank 0 validates and writes.
+
+Config precedence: dataclass defaults < preset < `--config FILE` (YAML, sections `policy:`/`train:`)
+< command-line flags. The config actually used is written to OUT/config.yaml and OUT/config.json.
+
+`--dry-run` builds the model on the meta device (no memory, no dataset needed: the task's dims come
+from `--data` when given, else from the small table `config.TASK_DIMS`) and prints one JSON line
+`{"encoder_params", "denoiser_params", "total_params"}`.
+
+State policies (`--obs state`) condition on [state, proprio] per frame.
+With `--freeze-encoder`, images are center-cropped (no random crop), so embeddings can be cached: the
+cache lives beside the dataset (DATASET.lcdp-emb/<encoder hash>.safetensors) and training reads it
+instead of images (`--no-embedding-cache` computes the same frozen embeddings on the fly).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .checkpoint import CheckpointError
+from .config import ARCHS, HISTORIES, OBS_TYPES, PRESETS, TASK_DIMS, DEFAULT_CAMERAS, DEFAULT_IMAGE_SHAPE, \
+    ConfigError, RunConfig
+
+# flag -> (section, field)
+_FLAG_FIELDS = {
+    "task": ("train", "task"), "data": ("train", "data"), "arch": ("policy", "arch"), "preset": ("policy", "preset"),
+    "obs": ("policy", "obs"), "context": ("policy", "context"), "past": ("policy", "past"),
+    "history": ("train", "history"), "min_context": ("policy", "min_context"), "steps": ("train", "steps"),
+    "batch_size": ("train", "batch_size"), "device": ("train", "device"), "seed": ("train", "seed"),
+    "out": ("train", "out"), "encoder_from": ("train", "encoder_from"), "freeze_encoder": ("train", "freeze_encoder"),
+    "lr": ("train", "lr"), "warmup_steps": ("train", "warmup_steps"), "val_every": ("train", "val_every"),
+    "log_every": ("train", "log_every"), "workers": ("train", "workers"), "val_ratio": ("train", "val_ratio"),
+    "sprinkle_p": ("train", "sprinkle_p"), "val_windows": ("train", "val_windows"),
+    "action_val_windows": ("train", "action_val_windows"), "num_inference_steps": ("policy", "num_inference_steps"),
+    "embedding_cache": ("train", "embedding_cache"), "weight_decay": ("train", "weight_decay"),
+    "grad_clip": ("train", "grad_clip"),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument
+    a("--task", choices=sorted(TASK_DIMS), help="task name; must match the dataset's (optional with --data)")
+    a("--data", help="path of the lcdp dataset (zarr)")
+    a("--arch", choices=ARCHS)
+    a("--preset", choices=PRESETS, help="paper: the paper's sizes; tiny: a few M parameters for CPU")
+    a("--obs", choices=OBS_TYPES, help="image: cameras + proprio; state: privileged state + proprio")
+    a("--context", type=int, help="observation context T_o (frames)")
+    a("--past", help="past-action prediction: 'full' (T_o) or 'short:K'")
+    a("--history", choices=HISTORIES, help="variable-history schedule (Algorithm 1)")
+    a("--min-context", type=int, help="shortest context c for variable history")
+    a("--sprinkle-p", type=float, help="random-sprinkle probability of T_o (0.8)")
+    a("--steps", type=int)
+    a("--batch-size", type=int, help="global batch size (split across DDP ranks)")
+    a("--lr", type=float)
+    a("--weight-decay", type=float)
+    a("--warmup-steps", type=int)
+    a("--grad-clip", type=float)
+    a("--val-every", type=int, help="validate and checkpoint every K steps")
+    a("--val-ratio", type=float, help="fraction of episodes held out for validation")
+    a("--val-windows", type=int)
+    a("--action-val-windows", type=int)
+    a("--num-inference-steps", type=int, help="DDIM steps at inference (10)")
+    a("--log-every", type=int)
+    a("--workers", type=int, help="background threads loading batches")
+    a("--device", help="auto | cpu | cuda | cuda:N")
+    a("--threads", type=int, help="torch CPU threads (default: torch's choice; 1 is best on a busy machine)")
+    a("--seed", type=int)
+    a("--out", help="run directory (checkpoints, metrics, config)")
+    a("--config", help="YAML file with sections policy: and train:")
+    a("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
+    a("--encoder-from", help="checkpoint whose observation encoder initialises this policy's")
+    a("--freeze-encoder", action="store_true", default=None, help="freeze that encoder (cached embeddings)")
+    a("--no-embedding-cache", dest="embedding_cache", action="store_false", default=None,
+      help="with a frozen encoder, compute embeddings on the fly instead of caching them")
+    a("--stop-after", type=int, help="stop (as if interrupted) after this step; for testing --resume")
+    a("--dry-run", action="store_true", help="print parameter counts as one JSON line and exit")
+
+
+def build_config(args: argparse.Namespace) -> RunConfig:
+    cfg = RunConfig.from_yaml(args.config) if getattr(args, "config", None) else RunConfig()
+    if getattr(args, "resume", False) and getattr(args, "out", None) and (Path(args.out) / "config.json").is_file():
+        cfg = RunConfig.from_dict(json.loads((Path(args.out) / "config.json").read_text()), f"{args.out}/config.json")
+    for flag, (section, name) in _FLAG_FIELDS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            setattr(getattr(cfg, section), name, value)
+    cfg.train.resume = bool(getattr(args, "resume", False))
+    if cfg.train.history == "fixed":
+        if cfg.policy.min_context not in (None, cfg.policy.context):
+            print(f"note: --history fixed ignores --min-context {cfg.policy.min_context}", file=sys.stderr)
+        cfg.policy.min_context = cfg.policy.context
+    elif cfg.policy.min_context is None:
+        cfg.policy.min_context = 1
+    cfg.policy = cfg.policy.resolved()
+    cfg.train.validate()
+    return cfg
+
+
+def dry_run(cfg: RunConfig) -> dict:
+    from .policy import DiffusionPolicy
+
+    if cfg.train.data:
+        from ..datagen.dataset import Dataset
+        from .policy import task_spec_from_attrs
+
+        task = task_spec_from_attrs(Dataset(cfg.train.data).attrs)
+    elif cfg.train.task:
+        task = {"task": cfg.train.task, "dims": dict(TASK_DIMS[cfg.train.task]), "cameras": list(DEFAULT_CAMERAS),
+                "image_shape": list(DEFAULT_IMAGE_SHAPE)}
+    else:
+        raise ConfigError("--dry-run needs --task (dims from the built-in table) or --data")
+    with torch.device("meta"):
+        policy = DiffusionPolicy(cfg.policy, task)
+    return policy.param_counts()
+
+
+def lr_at(step: int, cfg) -> float:
+    """Linear warm-up over warmup_steps, then cosine decay to 0 at `steps` (a pure function of step)."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    progress = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def end_steps(total: int, keep_end: int) -> set[int]:
+    """`keep_end` evenly spaced steps ending at `total`, spaced by 5% of the run."""
+    d = max(1, total // 20)
+    return {total - i * d for i in range(keep_end) if total - i * d > 0}
+
+
+def _device(name: str, local_rank: int) -> torch.device:
+    if name == "auto":
+        return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
+    if name == "cuda" and torch.cuda.is_available():
+        return torch.device(f"cuda:{local_rank}")
+    dev = torch.device(name)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {name}: CUDA is not available here")
+    return dev
+
+
+class MetricsLog:
+    FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "samples_per_s", "elapsed_s"]
+
+    def __init__(self, path: Path, resume: bool):
+        self.path = path
+        new = not (resume and path.is_file())
+        self.f = open(path, "w" if new else "a", newline="")
+        self.w = csv.DictWriter(self.f, fieldnames=self.FIELDS)
+        if new:
+            self.w.writeheader()
+        self.tb = None
+        try:
+            from torch.utils.tensorboard import SummaryWriter  # only if tensorboard is installed
+
+            self.tb = SummaryWriter(str(path.parent / "tb"))
+        except Exception:
+            self.tb = None
+
+    def write(self, row: dict) -> None:
+        self.w.writerow({k: row.get(k, "") for k in self.FIELDS})
+        self.f.flush()
+        if self.tb is not None:
+            for k, v in row.items():
+                if k != "step" and isinstance(v, (int, float)):
+                    self.tb.add_scalar(k, v, row["step"])
+
+    def close(self) -> None:
+        self.f.close()
+        if self.tb is not None:
+            self.tb.close()
+
+
+def _draw_noise(seed, step, rank, shape, n_timesteps):
+    from .data import STREAM_NOISE, torch_generator
+
+    g = torch_generator(seed, step, STREAM_NOISE, rank)
+    noise = torch.randn(shape, generator=g)
+    t = torch.randint(0, n_timesteps, (shape[0],), generator=g)
+    return noise, t
+
+
+@torch.no_grad()
+def validate(model, src, cfg: RunConfig, device, val_specs) -> dict:
+    """Denoising loss on fixed windows/noise, and DDIM action-matching MSE (normalised units)."""
+    from .data import to_torch
+
+    model.eval()
+    losses, weights = [], []
+    for i, spec in enumerate(val_specs):
+        batch = to_torch(src.load(spec), device)
+        noise, t = _draw_noise(cfg.train.seed, 10_000_000 + i, 0, tuple(batch["action"].shape),
+                               model.cfg.num_train_timesteps)
+        losses.append(float(model.compute_loss(batch, noise.to(device), t.to(device))))
+        weights.append(len(spec["idx"]))
+    out = {"val_loss": float(np.average(losses, weights=weights))}
+    n_act = cfg.train.action_val_windows
+    if n_act > 0:
+        errs = []
+        done = 0
+        for i, spec in enumerate(val_specs):
+            if done >= n_act:
+                break
+            spec = dict(spec, idx=spec["idx"][: n_act - done])
+            batch = to_torch(src.load(spec), device)
+            b, m = batch["proprio"].shape[:2]
+            flat = {k: v.reshape(b * m, *v.shape[2:]) for k, v in batch.items()
+                    if k in ("proprio", "state", "overhead_image", "wrist_image")}
+            emb = batch.get("image_emb")
+            frames = model.frame_embedding(flat, None if emb is None else emb.reshape(b * m, -1)).reshape(b, m, -1)
+            g = torch.Generator().manual_seed(cfg.train.seed + 7919 * i)
+            pred = model.predict_from_embeddings(frames, generator=g, raw=True)
+            target = model.normalizer.normalize("action", batch["action"])
+            errs.append(float(torch.mean((pred - target) ** 2)) * b)
+            done += b
+        out["action_mse"] = sum(errs) / max(1, done)
+    return out
+
+
+def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: bool = True) -> dict:
+    """Run training as configured; returns a summary dict. Works alone or under torchrun."""
+    import torch.distributed as dist
+    from tqdm import tqdm
+
+    from ..datagen.dataset import Dataset, NotAnLcdpDataset
+    from . import checkpoint as ck
+    from .data import (STREAM_BATCH, STREAM_HISTORY, STREAM_VAL, HistorySchedule, WindowSource, check_dataset,
+                       load_or_build_cache, lowdim_stats, split_episodes, step_rng, to_torch)
+    from .policy import EMA, DiffusionPolicy, task_spec_from_attrs
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    device = _device(cfg.train.device, local_rank)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+    main = rank == 0
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say = log if main else (lambda msg: None)
+    tc, pc = cfg.train, cfg.policy
+
+    if not tc.data:
+        raise ConfigError("training needs --data DATASET")
+    if not tc.out:
+        raise ConfigError("training needs --out DIR")
+    if tc.batch_size % world:
+        raise ConfigError(f"--batch-size {tc.batch_size} does not split over {world} ranks")
+    try:
+        ds = Dataset(tc.data)
+    except NotAnLcdpDataset as err:
+        raise ConfigError(str(err)) from None
+    task = task_spec_from_attrs(ds.attrs)
+    out = Path(tc.out)
+    latest = out / "checkpoints" / "latest"
+    if tc.resume and not latest.is_dir():
+        raise ConfigError(f"--resume: {out} has no checkpoints/latest to resume from")
+    if not tc.resume and latest.is_dir():
+        raise ConfigError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+
+    torch.manual_seed(tc.seed)
+    policy = DiffusionPolicy(pc, task)
+    check_dataset(ds, policy.obs_keys() + ["action"], pc.context, tc.task)
+    train_eps, val_eps = split_episodes(ds.n_episodes, tc.val_ratio, tc.seed)
+    if not val_eps:
+        say("warning: no validation episodes (one episode or --val-ratio 0); validating on training episodes")
+    policy.normalizer.fit(lowdim_stats(ds, train_eps, policy.normalizer.keys))
+    if tc.encoder_from:
+        ck.load_encoder_from(policy, tc.encoder_from)
+        say(f"encoder initialised from {tc.encoder_from}")
+    frozen = bool(tc.freeze_encoder)
+    if frozen:
+        policy.freeze_encoder()
+    policy.to(device)
+
+    image_emb = None
+    if frozen and tc.embedding_cache and policy.encoder is not None:
+        if main:
+            image_emb, path = load_or_build_cache(policy, ds, device, log=say)
+        if world > 1:
+            dist.barrier()
+        if not main:
+            image_emb, _ = load_or_build_cache(policy, ds, device, log=say, build=False)
+    crop = getattr(policy, "crop", None)
+    past_h = pc.past_horizon
+    train_src = WindowSource(ds, train_eps, policy.obs_keys(), past_h, crop, image_emb)
+    val_src = WindowSource(ds, val_eps or train_eps, policy.obs_keys(), past_h, crop, image_emb)
+
+    ema = EMA(policy, tc.ema_power, tc.ema_max_decay)
+    params = [p for p in policy.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
+    start = 0
+    if tc.resume:
+        start = ck.load_train_state(latest, policy, ema, opt, device)
+        say(f"resumed from {latest} at step {start}")
+    if main:
+        cfg.write(out)
+    model = policy
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        model = DDP(policy, device_ids=[device.index] if device.type == "cuda" else None)
+
+    schedule = HistorySchedule(tc.history, pc.context, pc.min_context, tc.steps, tc.sprinkle_p)
+    per_rank = tc.batch_size // world
+    vrng = step_rng(tc.seed, 0, STREAM_VAL)
+    n_val = min(tc.val_windows, max(1, len(val_src)))
+    vb = max(1, min(tc.batch_size, n_val))
+    val_specs = [val_src.draw(vrng, min(vb, n_val - i), pc.context, random_crop=False) for i in range(0, n_val, vb)]
+    keeper = ck.CheckpointKeeper(out / "checkpoints", tc.keep_top, end_steps(tc.steps, tc.keep_end)) if main else None
+    metrics = MetricsLog(out / "metrics.csv", tc.resume) if main else None
+    run_dict = cfg.to_dict()
+    random_crop = not frozen
+
+    def spec_for(step):
+        m = schedule.sample(step_rng(tc.seed, step, STREAM_HISTORY), step)
+        return train_src.draw(step_rng(tc.seed, step, STREAM_BATCH, rank), per_rank, m, random_crop)
+
+    pool = ThreadPoolExecutor(tc.workers) if tc.workers > 0 else None
+    pending: deque = deque()
+
+    def next_batch(step):
+        if pool is None:
+            return train_src.load(spec_for(step))
+        while len(pending) < tc.workers + 1 and (not pending or pending[-1][0] + 1 < tc.steps):
+            s = pending[-1][0] + 1 if pending else step
+            pending.append((s, pool.submit(lambda s=s: train_src.load(spec_for(s)))))
+        s, fut = pending.popleft()
+        assert s == step
+        return fut.result()
+
+    last = stop_after if stop_after is not None else tc.steps
+    last = min(last, tc.steps)
+    say(f"training {pc.arch} ({pc.preset}, obs {pc.obs}, T_o={pc.context}, past {pc.past}, history {tc.history}) "
+        f"on {ds.path} [{len(train_eps)} train / {len(val_eps)} val episodes] for steps {start}..{last} on {device}"
+        f"{f' x{world} ranks' if world > 1 else ''}; params {policy.param_counts()}")
+    t0, tick, seen = time.time(), time.time(), 0
+    bar = tqdm(range(start, last), initial=start, total=tc.steps, disable=not (main and progress), dynamic_ncols=True)
+    loss_val = float("nan")
+    summary = {}
+    for step in bar:
+        lr = lr_at(step, tc)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        batch = to_torch(next_batch(step), device)
+        noise, t = _draw_noise(tc.seed, step, rank, tuple(batch["action"].shape), pc.num_train_timesteps)
+        model.train()
+        if frozen and policy.encoder is not None:
+            policy.encoder.eval()
+        loss = model(batch, noise.to(device), t.to(device))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
+        opt.step()
+        ema.update(policy)
+        done = step + 1
+        seen += len(batch["action"]) * world
+        loss_val = float(loss.detach())
+        m = batch["proprio"].shape[1]
+        if main and (done % tc.log_every == 0 or done == last):
+            now = time.time()
+            row = {"step": done, "loss": loss_val, "lr": lr, "m": m, "samples_per_s": seen / max(now - tick, 1e-9),
+                   "elapsed_s": now - t0}
+            metrics.write(row)
+            bar.set_postfix(loss=f"{loss_val:.4f}", m=m, lr=f"{lr:.2e}")
+            tick, seen = now, 0
+        validating = done % tc.val_every == 0 or done == tc.steps or done in keeper_end(keeper)
+        stopping = done == last
+        if main and (validating or stopping):
+            if validating:
+                vm = validate(ema.model, val_src, cfg, device, val_specs)
+                metrics.write({"step": done, **vm, "elapsed_s": time.time() - t0})
+                summary.update(vm)
+                kept = keeper.consider(done, vm, lambda p: ck.save_checkpoint(p, ema.model, run_dict, done, vm))
+                say(f"step {done}: loss {loss_val:.4f} val_loss {vm['val_loss']:.4f} "
+                    f"action_mse {vm.get('action_mse', float('nan')):.4f}{' kept: ' + ','.join(kept) if kept else ''}")
+            ck.save_checkpoint(latest, ema.model, run_dict, done, summary)
+            ck.save_train_state(latest, policy, ema, opt, done)
+    bar.close()
+    if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
+    if metrics is not None:
+        metrics.close()
+    if world > 1:
+        dist.barrier()
+    summary.update({"step": last, "loss": loss_val, "out": str(out), "seconds": time.time() - t0,
+                    **policy.param_counts()})
+    if main:
+        summary["kept"] = keeper.kept()
+    return summary
+
+
+def keeper_end(keeper) -> set[int]:
+    return keeper.end_steps if keeper is not None else set()
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "threads", None):
+        torch.set_num_threads(args.threads)
+    try:
+        cfg = build_config(args)
+        if args.dry_run:
+            print(json.dumps(dry_run(cfg)))
+            return 0
+        summary = train(cfg, stop_after=getattr(args, "stop_after", None))
+    except (ConfigError, CheckpointError) as err:
+        print(f"lcdp train: error: {err}", file=sys.stderr)
+        return 2
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(json.dumps(summary))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="lcdp train", description="train a diffusion policy")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
