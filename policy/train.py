@@ -431,6 +431,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_from_argv(argv: list[str], progress: bool = False) -> dict:
+    """Parse `lcdp train` flags and train (raising ConfigError / CheckpointError); for tests and scripts."""
+    parser = argparse.ArgumentParser(prog="lcdp train")
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    return train(build_config(args), stop_after=args.stop_after, progress=progress)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lcdp train", description="train a diffusion policy")
     add_arguments(parser)
