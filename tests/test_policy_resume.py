@@ -1,0 +1,55 @@
+"""--resume: a run stopped at step k and resumed reaches exactly the weights of an uninterrupted run."""
+
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from lcdp.policy.checkpoint import CheckpointError, load_policy
+from lcdp.policy.config import ConfigError
+from lcdp.policy.synthetic import make_dataset
+from lcdp.policy.train import train_from_argv
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return make_dataset(tmp_path_factory.mktemp("res") / "ds.zarr", n_episodes=4, length=24, image_size=32)
+
+
+def _args(ds, out, *extra):
+    return ["--data", str(ds), "--out", str(out), "--arch", "unet_film", "--context", "3", "--steps", "8",
+            "--batch-size", "4", "--warmup-steps", "2", "--val-every", "4", "--log-every", "1",
+            "--history", "random_sprinkle", "--min-context", "1", "--val-windows", "4",
+            "--action-val-windows", "2", "--num-inference-steps", "2", *extra]
+
+
+def test_resume_matches_uninterrupted(dataset, tmp_path):
+    full = tmp_path / "full"
+    part = tmp_path / "part"
+    train_from_argv(_args(dataset, full))
+    s1 = train_from_argv(_args(dataset, part, "--stop-after", "3", "--workers", "2"))
+    assert s1["step"] == 3
+    with pytest.raises(ConfigError, match="--resume"):
+        train_from_argv(_args(dataset, part))  # refuses to overwrite a run
+    s2 = train_from_argv(_args(dataset, part, "--resume", "--workers", "1"))
+    assert s2["step"] == 8
+    a = load_file(str(full / "checkpoints/latest/train_state.safetensors"))
+    b = load_file(str(part / "checkpoints/latest/train_state.safetensors"))
+    assert set(a) == set(b)
+    for k in a:
+        if k.startswith(("model/", "ema/", "opt/")):
+            assert torch.equal(a[k], b[k]), k
+    ja = json.loads((full / "checkpoints/latest/train_state.json").read_text())
+    jb = json.loads((part / "checkpoints/latest/train_state.json").read_text())
+    assert ja["step"] == jb["step"] == 8 and ja["ema_updates"] == jb["ema_updates"]
+    # kept checkpoints: validated at 4 and 8; end steps {8, 7, 6}
+    index = json.loads((full / "checkpoints/index.json").read_text())["entries"]
+    assert "step_0000008" in index and "end" in index["step_0000008"]["kept_for"]
+    assert (full / "config.yaml").is_file() and (full / "config.json").is_file()
+    policy = load_policy(full / "checkpoints/step_0000008", expect_task="push-return", expect_arch="unet_film")
+    assert policy.cfg.context == 3 and policy.cfg.min_context == 1
+    with pytest.raises(CheckpointError, match="arch 'dit'"):
+        load_policy(full, expect_arch="dit")
