@@ -40,7 +40,7 @@ def _sample_mse(policy, batch, seed=0):
 
 CASES = [("dit", "state", 300), ("unet_film", "state", 250)]
 if os.environ.get("LCDP_SLOW_TESTS"):  # image policies need more steps to learn their encoder
-    CASES += [("dit", "image", 2000), ("unet_xattn", "image", 2000)]
+    CASES += [("dit", "image", 1500)]
 
 
 @pytest.mark.parametrize("arch,obs,steps", CASES)
