@@ -1,1 +1,31 @@
+"""lcdp.policy: diffusion policies for long contexts (encoders, denoisers, training, checkpoints).
 
+Public API (imported lazily, so `import lcdp.policy` stays cheap):
+
+    load_policy(ckpt_path, *, device="cpu", expect_task=None, expect_arch=None, expect_obs=None) -> DiffusionPolicy
+    DiffusionPolicy.encode_frame(obs) -> Tensor (..., frame_dim)
+    DiffusionPolicy.predict_from_embeddings(embeddings, *, generator=None, noise=None, num_inference_steps=None) -> chunk
+    DiffusionPolicy.predict_action(obs_window, *, generator=None, noise=None, num_inference_steps=None) -> chunk
+    DiffusionPolicy.executable(chunk, m=None, n=None) / action_start(m) / chunk_length(m)
+    bench_train(task=..., data=None, preset="tiny", arch="unet_xattn", context=20, ...) -> dict
+    PolicyConfig, TrainConfig, RunConfig (config.py), CheckpointError (checkpoint.py)
+
+`lcdp train` is `lcdp.policy.train` (add_arguments / run).
+"""
+
+_EXPORTS = {
+    "load_policy": "checkpoint", "CheckpointError": "checkpoint", "DiffusionPolicy": "policy",
+    "PolicyConfig": "config", "TrainConfig": "config", "RunConfig": "config", "ConfigError": "config",
+    "bench_train": "bench",
+}
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = list(_EXPORTS)
