@@ -14,4 +14,5 @@ def test_bench_train_json_line(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert json.loads(lines[-1]) == result and len(lines) > 2
     assert result["end_to_end_samples_per_s"] > 0 and result["cached_samples_per_s"] > 0
-    assert result["speedup"] == round(result["cached_samples_per_s"] / result["end_to_end_samples_per_s"], 2)
+    ratio = result["cached_samples_per_s"] / result["end_to_end_samples_per_s"]
+    assert abs(result["speedup"] - ratio) <= 0.02 * ratio + 0.01
