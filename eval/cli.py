@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="output folder (default: runs/eval/TASK-POLICY)")
     parser.add_argument("--resume", action="store_true", help="run only the trials not yet recorded in --out")
     parser.add_argument("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
+    parser.add_argument("--time-limit", type=float, default=None,
+                        help="end trials earlier than the task's limit (quick checks only; recorded in the summary)")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                               args.verify)
             folder = out if len(ckpts) == 1 else out / Path(ckpt).name
             config = EvalConfig(args.task, spec, str(folder), args.trials, args.seed, args.workers, args.videos,
-                                args.meshcat_html, args.resume, shard, not args.quiet)
+                                args.meshcat_html, args.resume, shard, not args.quiet, args.time_limit)
             summary = evaluate(config, pool)
             results.append(summary)
             print(markdown_table(summary))

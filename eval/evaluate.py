@@ -63,6 +63,7 @@ class EvalConfig:
     resume: bool = False
     shard: tuple[int, int] = (0, 1)
     progress: bool = True
+    time_limit: float | None = None  # shorter than the task's, for quick checks only
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -138,9 +139,9 @@ def _loop_for(task: str, spec: PolicySpec, cameras: bool, meshcat: bool = False)
 
 
 def run_trial(task: str, spec: PolicySpec, trial: Trial, cameras: bool, out: str, video: bool,
-              meshcat_html: bool) -> dict:
+              meshcat_html: bool, time_limit: float | None = None) -> dict:
     loop = _loop_for(task, spec, cameras or video)
-    record = loop.run(trial, record_frames=video)
+    record = loop.run(trial, record_frames=video, time_limit=time_limit)
     frames = record.pop("_frames", None)
     if video and frames:
         from lcdp.eval.videos import write_trial_video
@@ -149,7 +150,7 @@ def run_trial(task: str, spec: PolicySpec, trial: Trial, cameras: bool, out: str
     if meshcat_html:
         viz_loop = _loop_for(task, spec, cameras, meshcat=True)
         viz_loop.meshcat.StartRecording(frames_per_second=10.0)
-        viz_loop.run(trial)
+        viz_loop.run(trial, time_limit=time_limit)
         viz_loop.meshcat.StopRecording()
         viz_loop.meshcat.PublishRecording()
         path = Path(out) / "meshcat" / f"trial_{trial.index:04d}.html"
@@ -238,7 +239,8 @@ def evaluate(config: EvalConfig, pool: ProcessPoolExecutor | None = None) -> dic
                unit="trial", disable=not config.progress)
     try:
         futures = [pool.submit(run_trial, config.task, config.policy, t, cameras, str(out),
-                               t.index < config.videos, t.index < config.meshcat_html) for t in todo]
+                               t.index < config.videos, t.index < config.meshcat_html, config.time_limit)
+                   for t in todo]
         for future in futures:
             record = future.result()
             _append(path, record)
@@ -250,7 +252,24 @@ def evaluate(config: EvalConfig, pool: ProcessPoolExecutor | None = None) -> dic
         if own_pool:
             pool.shutdown(cancel_futures=True)
     return write_summary(out, config.task, records, policy=config.policy.name,
+                         policy_info=policy_info(config.policy), time_limit=config.time_limit,
                          shard=f"{i}/{n}" if n > 1 else None, **config.extra)
+
+
+def policy_info(spec: PolicySpec) -> dict:
+    """What a report needs to place a result: architecture, observations, context, history method."""
+    if spec.kind == "expert":
+        return {"kind": "expert"}
+    from lcdp.policy.checkpoint import read_checkpoint_config
+
+    _, config = read_checkpoint_config(Path(spec.ckpt))
+    policy, train = config["policy"], config.get("train", {})
+    return {"kind": "checkpoint", "ckpt": spec.ckpt, "arch": policy["arch"], "obs": policy["obs"],
+            "preset": policy.get("preset"), "context": spec.context or policy["context"],
+            "trained_context": policy["context"], "min_context": policy.get("min_context"),
+            "past": policy.get("past"), "history": train.get("history"), "step": config.get("step"),
+            "data": train.get("data"), "frozen_encoder": bool(train.get("freeze_encoder")),
+            "verify": spec.verify}
 
 
 def merge(out: str | Path, inputs: list[str | Path]) -> dict:

@@ -60,7 +60,7 @@ class ClosedLoop:
         scene_context = self._scene_system.GetMyContextFromRoot(self.context)
         return self._scene_system.GetOutputPort(name).Eval(scene_context)
 
-    def run(self, trial: Trial, *, record_frames: bool = False) -> dict:
+    def run(self, trial: Trial, *, record_frames: bool = False, time_limit: float | None = None) -> dict:
         started = time.time()
         scene, spec = self.scene, self.scene.spec
         ic = scene.sample_initial_condition(np.random.default_rng(trial.seed), trial.mode)
@@ -78,7 +78,7 @@ class ClosedLoop:
             if self.meshcat is not None:
                 self.meshcat.Delete("/drake/visualizer")
             self.simulator.Initialize()
-            limit = int(round(spec.time_limit / scene.control_period))
+            limit = int(round((time_limit or spec.time_limit) / scene.control_period))
             while steps < limit:
                 obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
                 scene.update_monitor(monitor, self.context.get_time(), obs)
@@ -100,6 +100,10 @@ class ClosedLoop:
             tb = traceback.format_exc(limit=3)
         else:
             error = tb = None
+        try:
+            final_state = [round(float(v), 6) for v in self._scene_output("state")]
+        except Exception:
+            final_state = None
         outcome = monitor.outcome()
         if reason is None:
             reason = monitor.failure_reason or (None if outcome["task_success"] else "timeout")
@@ -114,6 +118,7 @@ class ClosedLoop:
             "sim_time": round(self.context.get_time(), 3),
             "wall_time": round(time.time() - started, 3),
             "initial_condition": ic.to_dict(),
+            "final_state": final_state,
         }
         if reason in ("invalid_action", "simulator_error"):
             record["task_success"] = record["manipulation_completion"] = False

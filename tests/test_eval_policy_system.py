@@ -1,0 +1,130 @@
+"""DiffusionPolicySystem: the embedding ring buffer is exact, windows are the last T_o frames, bad contexts are refused."""
+
+import numpy as np
+import pytest
+import torch
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+import lcdp.envs
+from lcdp.eval.runner import ClosedLoop, Trial
+from lcdp.policy.config import PolicyConfig
+from lcdp.policy.policy import DiffusionPolicy
+from lcdp.policy.synthetic import task_meta
+from lcdp.policy.system import RING_CAPACITY, DiffusionPolicySystem, nearest_rotation
+
+torch.set_num_threads(1)
+T_O, N_STEPS, TICKS = 5, 3, 14
+
+
+@pytest.fixture(scope="module")
+def image_policy():
+    torch.manual_seed(0)
+    return DiffusionPolicy(PolicyConfig(arch="unet_xattn", context=T_O, n_action_steps=N_STEPS),
+                           task_meta(image_size=128)).eval()
+
+
+@pytest.fixture(scope="module")
+def episode(image_policy):
+    """Run the system in the push-return scene; record what it read, what the denoiser got, what it did."""
+    scene = lcdp.envs.make_scene("push-return", cameras=True)
+    builder = DiagramBuilder()
+    scene_sys = builder.AddSystem(scene.diagram)
+    system = builder.AddSystem(DiffusionPolicySystem(image_policy, n_action_steps=N_STEPS))
+    for name in ("overhead_image", "wrist_image", "proprio"):
+        builder.Connect(scene_sys.GetOutputPort(name), system.GetInputPort(name))
+    builder.Connect(system.GetOutputPort("action"), scene_sys.GetInputPort("action"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    ic = scene.sample_initial_condition(np.random.default_rng(4), "left")
+    scene.set_initial_condition(context, ic)
+    system_context = system.GetMyMutableContextFromRoot(context)
+    system.reset_trial(system_context, seed=123, initial_action=scene.initial_action(ic))
+
+    frames, windows = [], []
+    read = system._read_frame
+    system._read_frame = lambda ctx: frames.append(read(ctx)) or frames[-1]
+    predict = image_policy.predict_from_embeddings
+
+    def spy(window, **kwargs):
+        windows.append(window.clone())
+        return predict(window, **kwargs)
+
+    image_policy.predict_from_embeddings = spy
+    actions = []
+    try:
+        simulator.Initialize()
+        for k in range(TICKS):
+            simulator.AdvanceTo((k + 0.5) * scene.control_period)  # tick k has run
+            actions.append(np.array(system.GetOutputPort("action").Eval(system_context)))
+    finally:
+        del image_policy.predict_from_embeddings
+    return {"system": system, "frames": frames, "windows": windows, "actions": np.array(actions),
+            "encoded": system.encoded_frames}
+
+
+def _window_of(frames, k, m):
+    """Frames k-m+1..k, the start padded with frame 0 (as training pads episode starts)."""
+    picks = [frames[max(0, t)] for t in range(k - m + 1, k + 1)]
+    return {key: np.stack([f[key] for f in picks]) for key in picks[0]}
+
+
+def test_each_frame_is_encoded_once(episode):
+    assert len(episode["frames"]) == TICKS and episode["encoded"] == TICKS
+    assert len(episode["windows"]) == -(-TICKS // N_STEPS)
+
+
+def test_ring_buffer_actions_equal_reencoding_the_window(image_policy, episode):
+    system, frames = episode["system"], episode["frames"]
+    expected = []
+    for replan, k in enumerate(range(0, TICKS, N_STEPS)):
+        chunk = image_policy.predict_action(_window_of(frames, k, T_O), generator=system._generator(123, replan))
+        expected.extend(image_policy.executable(chunk.numpy(), T_O, N_STEPS))
+    # Equal up to float32 rounding (a batch of frames and one frame go through different conv kernels).
+    np.testing.assert_allclose(episode["actions"], np.array(expected[:TICKS]), rtol=1e-4, atol=2e-5)
+    assert not np.allclose(episode["actions"][0], episode["actions"][-1])
+
+
+def test_denoiser_receives_the_last_t_o_frames(image_policy, episode):
+    frames = episode["frames"]
+    for replan, k in enumerate(range(0, TICKS, N_STEPS)):
+        window = episode["windows"][replan]
+        assert window.shape == (T_O, image_policy.frame_dim)
+        reference = image_policy.encode_frame(_window_of(frames, k, T_O))
+        torch.testing.assert_close(window, reference, rtol=1e-5, atol=1e-6)
+    # At the first replanning only one frame existed: every row is that frame.
+    first = episode["windows"][0]
+    assert torch.allclose(first, first[:1].expand_as(first))
+
+
+def test_context_outside_the_trained_range_is_refused(image_policy):
+    with pytest.raises(ValueError, match="ring buffer"):
+        DiffusionPolicySystem(image_policy, context=RING_CAPACITY + 1)
+    with pytest.raises(ValueError, match="trained range"):
+        DiffusionPolicySystem(image_policy, context=T_O - 1)
+    variable = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=8, min_context=2),
+                               task_meta()).eval()
+    assert DiffusionPolicySystem(variable, context=3).context_length == 3
+    with pytest.raises(ValueError, match="trained range 2..8"):
+        DiffusionPolicySystem(variable, context=9)
+
+
+def test_nan_action_ends_the_trial_as_invalid_action():
+    policy = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=2), task_meta()).eval()
+    policy.predict_from_embeddings = lambda window, **kw: torch.full((16, 2), float("nan"))
+    loop = ClosedLoop("push-return", lambda scene: DiffusionPolicySystem(policy), cameras=False)
+    record = loop.run(Trial(0, 7, "left"), time_limit=2.0)
+    assert record["failure_reason"] == "invalid_action" and not record["task_success"]
+    assert record["sim_time"] <= 0.2 + 1e-9
+
+
+def test_rotation_actions_leave_as_proper_rotations():
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(3, 3))
+    r = nearest_rotation(m)
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(r) == pytest.approx(1.0)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    np.testing.assert_allclose(nearest_rotation(q + 1e-3 * rng.normal(size=(3, 3))), q, atol=3e-3)
