@@ -26,7 +26,7 @@ from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, Satura
 
 from lcdp.envs.monitor import CoverageMonitor, MemoryTaskMonitor, place, overlap_fraction, yaw_of
 from lcdp.envs.scene import Scenario, add_cameras, add_plant, box_footprints, load_scenario
-from lcdp.envs.task_spec import TaskSpec
+from lcdp.envs.spec import TaskSpec
 
 
 @dataclass(frozen=True)

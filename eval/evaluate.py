@@ -169,8 +169,31 @@ def _worker_init() -> None:
     torch.set_num_threads(1)
 
 
-def make_pool(workers: int) -> ProcessPoolExecutor:
-    return ProcessPoolExecutor(max(1, workers), mp_context=mp.get_context("spawn"), initializer=_worker_init)
+class InlineExecutor:
+    """`--workers 1`: trials run in this process, lazily, in order (no process start-up cost)."""
+
+    class _Lazy:
+        def __init__(self, fn, args):
+            self._fn, self._args = fn, args
+
+        def result(self):
+            return self._fn(*self._args)
+
+        def cancel(self):
+            return True
+
+    def submit(self, fn, *args):
+        return self._Lazy(fn, args)
+
+    def shutdown(self, cancel_futures: bool = False) -> None:
+        pass
+
+
+def make_pool(workers: int):
+    """Worker processes are spawned, never forked: a process forked after rendering can hang."""
+    if workers <= 1:
+        return InlineExecutor()
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
 
 
 # ---- records -------------------------------------------------------------------------------------

@@ -1,0 +1,143 @@
+"""The evaluation path end to end: a tiny state policy trained by `lcdp train`, then eval, summary, videos, report."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from lcdp.datagen.generate import generate
+from lcdp.eval.metrics import metrics, wilson_interval
+from lcdp.policy.train import train_from_argv
+
+
+def lcdp(*args, check=True, timeout=600):
+    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"lcdp {' '.join(args)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipeline")
+    generate("push-return", 4, root / "demos.zarr", images=False, progress=False)
+    train_from_argv(["--data", str(root / "demos.zarr"), "--arch", "unet_xattn", "--preset", "tiny", "--obs", "state",
+                     "--context", "4", "--steps", "200", "--batch-size", "16", "--warmup-steps", "20",
+                     "--val-every", "100", "--threads", "1", "--out", str(root / "run")])
+    return root / "run"
+
+
+def _strip(record):
+    return {k: v for k, v in record.items() if k not in ("wall_time", "video", "meshcat_html")}
+
+
+def test_train_eval_summary_videos_report(run_dir, tmp_path):
+    out = tmp_path / "eval"
+    lcdp("eval", "push-return", "--ckpt", str(run_dir), "--trials", "2", "--time-limit", "3", "--videos", "1",
+         "--out", str(out), "--quiet")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["best"] in {c["policy"] for c in summary["checkpoints"]}
+    assert len(summary["checkpoints"]) >= 2  # every checkpoint the run kept
+    first = summary["checkpoints"][0]
+    assert first["trials"] == 2 and set(first["per_mode"]) == {"left", "right"}
+    for name in ("task_success", "manipulation_completion", "contextual_success"):
+        assert set(first["metrics"][name]) == {"k", "n", "rate", "ci95"}
+    assert first["policy_info"]["context"] == 4 and first["policy_info"]["arch"] == "unet_xattn"
+    folder = out / first["policy"]
+    records = [json.loads(line) for line in (folder / "trials.jsonl").read_text().splitlines()]
+    assert [r["mode"] for r in records] == ["left", "right"]
+    assert all(r["failure_reason"] for r in records if not r["task_success"])
+    videos = list((folder / "videos").glob("*.gif"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 10_000
+    assert (folder / "summary.md").read_text().startswith("### push-return")
+    proc = lcdp("report", str(folder), str(out / summary["best"]), "--out", str(tmp_path / "fig.png"))
+    assert (tmp_path / "fig.png").stat().st_size > 10_000
+    csv = (tmp_path / "fig.csv").read_text().splitlines()
+    assert csv[0].startswith("task,series,context,metric") and len(csv) >= 4
+    assert "figure:" in proc.stdout
+
+
+def test_same_seeds_same_results_and_resume_matches(run_dir, tmp_path):
+    ckpt = run_dir / "checkpoints" / "latest"
+    args = ["eval", "push-return", "--ckpt", str(ckpt), "--trials", "4", "--time-limit", "2.5", "--quiet"]
+    lcdp(*args, "--out", str(tmp_path / "a"))
+    a = [_strip(json.loads(l)) for l in (tmp_path / "a" / "trials.jsonl").read_text().splitlines()]
+    assert len(a) == 4 and len({tuple(r["final_state"]) for r in a}) == 4  # different trials really differ
+    # A second run of the same eval, killed once it has recorded a trial, then resumed: its records
+    # from before and after the kill equal the first run's.
+    proc = subprocess.Popen([sys.executable, "-m", "lcdp.cli", *args, "--out", str(tmp_path / "c")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    records = tmp_path / "c" / "trials.jsonl"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (records.exists() and records.read_text().count("\n") >= 1):
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial = records.read_text().count("\n")
+    assert 1 <= partial < 4
+    refused = lcdp(*args, "--out", str(tmp_path / "c"), check=False)
+    assert refused.returncode == 2 and "--resume" in refused.stderr
+    lcdp(*args, "--out", str(tmp_path / "c"), "--resume")
+    c = sorted((_strip(json.loads(l)) for l in records.read_text().splitlines()), key=lambda r: r["trial"])
+    assert c == a
+    summary_a = json.loads((tmp_path / "a" / "summary.json").read_text())
+    summary_c = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary_a["metrics"] == summary_c["metrics"] and summary_a["per_mode"] == summary_c["per_mode"]
+
+
+def test_shards_merge_to_the_whole(run_dir, tmp_path):
+    ckpt = str(run_dir / "checkpoints" / "latest")
+    base = ["eval", "push-return", "--ckpt", ckpt, "--trials", "4", "--time-limit", "1", "--quiet"]
+    for i in range(2):
+        lcdp(*base, "--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"))
+    lcdp("eval", "merge", str(tmp_path / "merged"), str(tmp_path / "s0"), str(tmp_path / "s1"))
+    merged = [json.loads(l) for l in (tmp_path / "merged" / "trials.jsonl").read_text().splitlines()]
+    assert [r["trial"] for r in merged] == [0, 1, 2, 3]
+    assert json.loads((tmp_path / "merged" / "summary.json").read_text())["trials"] == 4
+
+
+def test_bad_checkpoints_are_refused_with_a_message(run_dir, tmp_path):
+    pickled = tmp_path / "pickled"
+    pickled.mkdir()
+    (pickled / "model.pt").write_bytes(b"\x80\x04K\x01.")
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    latest = run_dir / "checkpoints" / "latest"
+    (corrupt / "config.json").write_text((latest / "config.json").read_text())
+    (corrupt / "model.safetensors").write_bytes(b"not a safetensors file")
+    for path, message in ((pickled, "model.safetensors"), (corrupt, "corrupt|safetensors")):
+        proc = lcdp("eval", "push-return", "--ckpt", str(path), "--trials", "1", "--out", str(tmp_path / "x"),
+                    check=False)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert any(word in proc.stderr for word in message.split("|")), proc.stderr
+    proc = lcdp("eval", "push-t", "--ckpt", str(latest), "--trials", "1", "--out", str(tmp_path / "y"), check=False)
+    assert proc.returncode == 2 and "push-return" in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("k", [0, 1, 37, 100, 163, 199, 200])
+def test_wilson_interval_matches_scipy(k):
+    n = 200
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12)
+
+
+def test_wilson_reference_values_and_contextual_success():
+    assert np.round(wilson_interval(160, 200), 4).tolist() == [0.7391, 0.8495]
+    assert np.round(wilson_interval(0, 200), 4).tolist() == [0.0, 0.0188]
+    records = ([{"task_success": True, "manipulation_completion": True}] * 30
+               + [{"task_success": False, "manipulation_completion": True}] * 10
+               + [{"task_success": False, "manipulation_completion": False}] * 60)
+    m = metrics(records, memory_task=True)
+    assert (m["task_success"]["k"], m["task_success"]["n"]) == (30, 100)
+    assert (m["manipulation_completion"]["k"], m["manipulation_completion"]["n"]) == (40, 100)
+    assert (m["contextual_success"]["k"], m["contextual_success"]["n"]) == (30, 40)
+    assert m["contextual_success"]["ci95"] == [round(v, 4) for v in wilson_interval(30, 40)]
+    none = metrics([{"task_success": False, "manipulation_completion": False}] * 5, memory_task=True)
+    assert none["contextual_success"]["rate"] is None
