@@ -12,8 +12,8 @@ TASKS = ("push-t", "push-return", "grasp-return")
 
 # Where the Meshcat view looks from, per task (the key directions are screen directions from here).
 VIEWS = {
-    "push-t": ((0.0, -0.55, 0.75), (0.0, -0.02, 0.0)),
-    "push-return": ((0.0, -0.55, 0.75), (0.0, -0.02, 0.0)),
+    "push-t": ((0.0, -0.32, 0.62), (0.0, 0.0, 0.0)),
+    "push-return": ((0.0, -0.32, 0.62), (0.0, 0.0, 0.0)),
     "grasp-return": ((-0.35, 0.0, 0.95), (0.55, 0.0, 0.0)),
 }
 STATUS_LIGHT = {"push-t": (0.40, 0.28, 0.03), "push-return": (0.40, 0.28, 0.03), "grasp-return": (0.55, 0.38, 0.03)}
@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"cannot start Meshcat on {args.host}:{args.port}: {err}") from None
     env = lcdp.envs.make(args.task, cameras=True, meshcat=meshcat)
     meshcat.SetCameraPose(*[list(v) for v in VIEWS[args.task]])
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
     functions = None if args.no_mirror else mirror_functions(args.task, env.scene)
     mirrorer = Mirrorer(args.task, functions) if functions is not None else None
     reason = "--no-mirror" if args.no_mirror else ("" if functions else why_not_mirrored(args.task))

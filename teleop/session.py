@@ -153,7 +153,7 @@ class TeleopSession:
         if not outcome["task_success"]:
             self.log(f"mirror: episode {index} is not a task success, so it is not mirrored")
             return
-        self._show(busy=f"replaying the mirror of episode {index}")
+        self._show(busy=f"mirroring episode {index}...")
         started = self.clock.now()
         episode = self.mirrorer.mirror(self.ic, frames["action"], self.seed)
         took = self.clock.now() - started
@@ -234,28 +234,28 @@ class TeleopSession:
 
     # ---- status --------------------------------------------------------------------------------
     def status_lines(self, busy: str | None = None) -> tuple[list[str], str]:
+        """Short lines (the Meshcat panel is ~35 characters wide) and the status light's state."""
         info, t = self.info, self.info["t"]
-        where = f"seed {self.seed} ({self.ic.mode})"
+        where = f"seed {self.seed} {self.ic.mode}"
         if busy:
-            head, light = f"BUSY: {busy}", "busy"
+            head, light = f"BUSY {busy}", "busy"
         elif self.connections == 0:
-            head, light = f"PAUSED: no browser tab - {where}", "paused"
+            head, light = f"PAUSED (no tab), {where}", "paused"
         elif self.state == "ready":
-            head, light = f"READY: move to start - {where}", "ready"
+            head, light = f"READY: move to start, {where}", "ready"
         elif self.state == "recording":
-            head, light = f"REC {int(t)} s of {int(self.env.spec.time_limit)} s - {where}", "recording"
+            head, light = f"REC {int(t)}/{int(self.env.spec.time_limit)} s, {where}", "recording"
         else:
-            head, light = f"OVER at {t:.1f} s: Enter saves, Backspace discards - {where}", "over"
-        events = ", ".join(f"{e['event']}{'(' + e['detail'] + ')' if e.get('detail') else ''} {e['t']:.0f}s"
-                           for e in info["events"]) or "none yet"
-        phase = f"{_phase(self.env.monitor)}; events: {events}"
+            head, light = f"OVER {t:.1f} s: Enter saves, {where}", "over"
         success = bool(info["task_success"])
-        if success:
-            light = "success" if light in ("recording", "over") else light
-        outcome = "task success" if success else (f"failed ({info['failure_reason']})" if info["failure_reason"]
-                                                  else "no success yet")
-        saved = f"{self.saved_teleop} teleop + {self.saved_mirror} mirror this session; {self.in_dataset} in dataset"
-        return [head, phase, outcome, saved, self.last[:90]], light
+        if success and light in ("recording", "over"):
+            light = "success"
+        verdict = "SUCCESS" if success else (f"failed: {info['failure_reason']}" if info["failure_reason"]
+                                             else "no success yet")
+        task = f"{_phase(self.env.monitor)}, {verdict}"
+        events = ", ".join(f"{e['event']} {e['t']:.0f}s" for e in info["events"]) or "none yet"
+        saved = f"{self.saved_teleop} + {self.saved_mirror} mirror ({self.in_dataset} in file)"
+        return [head, task, events, saved, self.last], light
 
     def _show(self, busy: str | None = None) -> None:
         lines, light = self.status_lines(busy)

@@ -20,7 +20,7 @@ COLORS = {
     "success": (0.1, 0.8, 0.2),
     "over": (0.2, 0.4, 0.9),
 }
-_PREFIXES = ("Status: ", "Phase: ", "Outcome: ", "Saved: ", "Last: ")
+_PREFIXES = ("", "Task: ", "Events: ", "Saved: ", "Last: ")
 
 
 class NullStatus:
@@ -46,6 +46,7 @@ class MeshcatStatus:
 
     def show(self, lines: list[str], light: str) -> None:
         labels = [f"{p}{text}" for p, text in zip(_PREFIXES, lines)]
+        labels[0] = f"\u25cf {labels[0]}"  # a dot: the line with the recording state
         if labels != self._labels:
             for label in self._labels:
                 self.meshcat.DeleteButton(label)

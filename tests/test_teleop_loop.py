@@ -200,3 +200,21 @@ def test_help_lists_the_bindings_and_an_unregistered_task_fails_clearly(tmp_path
                            str(tmp_path / "g.zarr")], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "grasp-return" in proc.stderr and "not registered" in proc.stderr
     assert not (tmp_path / "g.zarr").exists()
+
+
+def test_push_t_demo_records_and_says_it_is_not_mirrored(tmp_path):
+    from lcdp.teleop.mirroring import why_not_mirrored
+
+    env = envs.make("push-t", cameras=False)
+    writer = DatasetWriter(tmp_path / "t.zarr", env.spec.to_meta())
+    lines = []
+    s = TeleopSession("push-t", env, writer, ScriptedInput([nudge(B.DOWN, 2)] * 5 + [cmd(B.SAVE)]),
+                      PlanarMapping.for_scene(env.scene), seed=0, no_mirror_reason=why_not_mirrored("push-t"),
+                      log=lines.append, clock=FastClock())
+    for _ in range(6):
+        s.tick()
+    ds = Dataset(tmp_path / "t.zarr")
+    assert ds.n_episodes == 1 and ds.episode(0)["proprio"].shape == (5, 3)
+    action = ds.episode(0)["action"]
+    assert action[-1, 1] < action[0, 1] - 0.02 and action[-1, 0] == pytest.approx(action[0, 0])  # down = -y
+    assert any("push-T is not mirror-symmetric" in line for line in lines)
