@@ -34,7 +34,7 @@ MOTIONS = (UP, DOWN, LEFT, RIGHT, RAISE, LOWER, YAW_PLUS, YAW_MINUS)
 
 # World direction of each screen direction, per kind of scene.
 PLANAR_AXES = {UP: "+y", DOWN: "-y", LEFT: "-x", RIGHT: "+x"}
-ARM_AXES = {UP: "+x", DOWN: "-x", LEFT: "+y", RIGHT: "-y"}  # the view looks from behind the arm, along +x
+ARM_AXES = {UP: "-x", DOWN: "+x", LEFT: "-y", RIGHT: "+y"}  # the view faces the arm (looks along -x)
 
 _MOVE_KEYS = ((UP, "ArrowUp"), (DOWN, "ArrowDown"), (LEFT, "ArrowLeft"), (RIGHT, "ArrowRight"),
               (UP, "KeyW"), (DOWN, "KeyS"), (LEFT, "KeyA"), (RIGHT, "KeyD"))
@@ -86,7 +86,7 @@ def help_text(task: str | None = None) -> str:
              "  ArrowUp/W up   ArrowDown/S down   ArrowLeft/A left   ArrowRight/D right   (screen directions)",
              "  push-t, push-return: right = +x, up = +y (the view looks down the table)"]
     if any(is_arm(t) for t in tasks):
-        lines += ["  grasp-return: up = +x (away from the arm), left = +y;",
+        lines += ["  grasp-return: the view faces the arm: up = -x (toward its base), right = +y;",
                   "  E raise, Q lower, Z yaw +, X yaw - (3 degrees a press), Space gripper open/close"]
     lines += [
         "  Enter save episode (then mirror it, push-return)   Backspace discard (retry same seed)",

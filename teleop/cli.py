@@ -14,9 +14,9 @@ TASKS = ("push-t", "push-return", "grasp-return")
 VIEWS = {
     "push-t": ((0.0, -0.32, 0.62), (0.0, 0.0, 0.0)),
     "push-return": ((0.0, -0.32, 0.62), (0.0, 0.0, 0.0)),
-    "grasp-return": ((-0.35, 0.0, 0.95), (0.55, 0.0, 0.0)),
+    "grasp-return": ((1.30, 0.0, 0.85), (0.45, 0.0, 0.05)),
 }
-STATUS_LIGHT = {"push-t": (0.40, 0.28, 0.03), "push-return": (0.40, 0.28, 0.03), "grasp-return": (0.55, 0.38, 0.03)}
+STATUS_LIGHT = {"push-t": (0.40, 0.28, 0.03), "push-return": (0.40, 0.28, 0.03), "grasp-return": (0.75, 0.38, 0.03)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

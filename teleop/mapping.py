@@ -77,6 +77,7 @@ class ArmMapping:
     yaw_step: float = np.deg2rad(3.0)  # rad per key event
     speed: float = 0.15  # m/s at full stick
     yaw_rate: float = np.deg2rad(45.0)  # rad/s at full trigger
+    max_lead: float = 0.05  # m, how far the target may run ahead of the measured gripper position
     lo: np.ndarray | None = None  # optional xyz box
     hi: np.ndarray | None = None
 
@@ -84,9 +85,11 @@ class ArmMapping:
     def for_scene(cls, scene) -> "ArmMapping":
         params = getattr(scene, "params", {}) or {}
         width_range = params.get("wsg_opening_range", [0.0, 0.11])
-        ws = getattr(scene, "workspace", None)
-        lo = np.asarray(ws.lo) if ws is not None and np.size(ws.lo) == 3 else None
-        hi = np.asarray(ws.hi) if ws is not None and np.size(ws.hi) == 3 else None
+        box = params.get("workspace", {})
+        lo = hi = None
+        if all(k in box for k in ("x", "y", "z")):
+            lo = np.array([box[k][0] for k in "xyz"], dtype=float)
+            hi = np.array([box[k][1] for k in "xyz"], dtype=float)
         return cls(scene.control_period, open_width=float(params.get("wsg_home_opening", width_range[1])),
                    closed_width=float(width_range[0]), lo=lo, hi=hi)
 
@@ -98,6 +101,12 @@ class ArmMapping:
         p[:2] += _screen_to_world(frame, B.ARM_AXES, self.step, self.speed * self.dt)
         p[2] += self.step * (frame.nudges.get(B.RAISE, 0) - frame.nudges.get(B.LOWER, 0))
         p[2] += self.speed * self.dt * frame.analog.get("raise", 0.0)
+        proprio = obs.get("proprio") if isinstance(obs, dict) else None
+        if proprio is not None and len(proprio) >= 3:
+            lead = p - np.asarray(proprio[:3], dtype=float)
+            dist = float(np.linalg.norm(lead))
+            if dist > self.max_lead:
+                p = np.asarray(proprio[:3], dtype=float) + lead / dist * self.max_lead
         if self.lo is not None:
             p = np.clip(p, self.lo, self.hi)
         yaw = self.yaw_step * (frame.nudges.get(B.YAW_PLUS, 0) - frame.nudges.get(B.YAW_MINUS, 0))

@@ -23,12 +23,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m lcdp.teleop.screenshot")
     parser.add_argument("--out", default=str(Path(__file__).with_name("meshcat_screenshot.png")))
     parser.add_argument("--chromium", default="/usr/bin/chromium")
+    parser.add_argument("--task", default="push-return")
     args = parser.parse_args(argv)
     from PIL import Image
     from playwright.sync_api import sync_playwright
 
     with tempfile.TemporaryDirectory() as tmp:
-        proc = subprocess.Popen([sys.executable, "-u", "-m", "lcdp.cli", "teleop", "push-return", "--out",
+        proc = subprocess.Popen([sys.executable, "-u", "-m", "lcdp.cli", "teleop", args.task, "--out",
                                  f"{tmp}/shot.zarr", "--port", "0", "--mode", "left", "--seed", "2"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         lines: list[str] = []

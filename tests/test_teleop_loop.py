@@ -71,7 +71,7 @@ def test_arm_mapping_moves_raises_yaws_and_toggles_the_gripper():
     target = np.concatenate([[0.5, 0.0, 0.3], np.diag([1.0, -1.0, -1.0]).reshape(-1), [0.1]])
     t = m.update(target, InputFrame(nudges={B.UP: 1, B.LEFT: 2, B.RAISE: 1, B.YAW_PLUS: 10},
                                     commands={B.GRIPPER: 1}), {})
-    np.testing.assert_allclose(t[:3], [0.5 + m.step, 2 * m.step, 0.3 + m.step])
+    np.testing.assert_allclose(t[:3], [0.5 - m.step, -2 * m.step, 0.3 + m.step])
     R = t[3:12].reshape(3, 3)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert np.degrees(np.arctan2(R[1, 0], R[0, 0])) == pytest.approx(30.0)
@@ -218,3 +218,24 @@ def test_push_t_demo_records_and_says_it_is_not_mirrored(tmp_path):
     action = ds.episode(0)["action"]
     assert action[-1, 1] < action[0, 1] - 0.02 and action[-1, 0] == pytest.approx(action[0, 0])  # down = -y
     assert any("push-T is not mirror-symmetric" in line for line in lines)
+
+
+def test_arm_keys_drive_grasp_return_when_its_scene_is_registered(tmp_path):
+    if "grasp-return" not in envs.TASKS:
+        pytest.skip("grasp-return is not registered in this checkout")
+    from lcdp.teleop.mapping import mapping_for
+
+    env = envs.make("grasp-return", cameras=False)
+    writer = DatasetWriter(tmp_path / "g.zarr", env.spec.to_meta())
+    plan = ([nudge(B.UP, 2)] * 10 + [nudge(B.LOWER, 2)] * 10 + [nudge(B.YAW_PLUS, 2)] * 5 + [cmd(B.GRIPPER)]
+            + [InputFrame()] * 10 + [cmd(B.SAVE)])
+    s = TeleopSession("grasp-return", env, writer, ScriptedInput(plan), mapping_for("grasp-return", env.scene),
+                      seed=0, mode="left", log=lambda line: None, clock=FastClock())
+    for _ in plan:
+        s.tick()
+    p = Dataset(tmp_path / "g.zarr").episode(0)["proprio"]
+    assert p[-1, 0] - p[0, 0] == pytest.approx(-0.10, abs=0.01)  # up = -x (toward the base): 20 nudges of 5 mm
+    assert p[-1, 2] - p[0, 2] == pytest.approx(-0.10, abs=0.01)  # Q lowers
+    R = p[-1, 3:12].reshape(3, 3) @ p[0, 3:12].reshape(3, 3).T
+    assert np.degrees(np.arctan2(R[1, 0], R[0, 0])) == pytest.approx(30.0, abs=2.0)  # 10 presses of 3 degrees
+    assert p[0, 12] > 0.05 and p[-1, 12] < 0.01  # the gripper toggled closed
