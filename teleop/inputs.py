@@ -83,6 +83,15 @@ class MeshcatInput:
         self._stale_gamepad = None
         self._pressed: dict[str, bool] = {}
 
+    def discard_pending(self) -> int:
+        """Forget key events that arrived since the last poll (pressed while the loop was busy); returns how many."""
+        dropped = 0
+        for b in self.bindings:
+            count = self.meshcat.GetButtonClicks(b.label)
+            dropped += max(0, count - self._clicks[b.label])
+            self._clicks[b.label] = count
+        return dropped
+
     def _gamepad_reading(self):
         gp = self.meshcat.GetGamepad()
         if gp.index is None:

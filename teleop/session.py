@@ -144,6 +144,10 @@ class TeleopSession:
         self.log(f"saved: episode {index} ({self.n_frames} steps, {outcome['duration']:.1f} s, mode {self.ic.mode}, "
                  f"{verdict})")
         self._mirror(index, frames, outcome)
+        if hasattr(self.source, "discard_pending"):
+            dropped = self.source.discard_pending()
+            if dropped:
+                self.log(f"ignored {dropped} key events pressed while saving/mirroring")
 
     def _mirror(self, index: int, frames: dict, outcome: dict) -> None:
         if self.mirrorer is None:

@@ -158,6 +158,8 @@ def test_meshcat_input_counts_clicks_since_the_last_poll_and_reports_tabs():
     f = src.poll()
     assert f.nudges == {B.LEFT: 5} and f.commands == {B.SAVE: 1} and f.messages == ["browser: 1 tab connected"]
     assert src.poll().nudges == {}
+    mc.press("ArrowUp", 4)  # pressed while the loop was busy (mirroring): dropped, not applied later
+    assert src.discard_pending() == 4 and src.poll().nudges == {}
     mc.connections = 2
     assert "another tab connected (2 open)" in src.poll().messages[0]
     mc.connections = 0
