@@ -36,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
     parser.add_argument("--time-limit", type=float, default=None,
                         help="end trials earlier than the task's limit (quick checks only; recorded in the summary)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per process (0: torch's default)")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -47,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
         print(markdown_table(summary))
         print(json.dumps(summary))
         return 0
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     kind = args.policy or "checkpoint"
     if kind == "checkpoint" and not args.ckpt:
         raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")

@@ -103,7 +103,13 @@ def test_images_at_neutral_are_the_same_for_both_modes(push_return_cams):
         assert np.abs(left - right).mean() < 1.0, camera
 
 
-def test_mirrored_initial_condition_and_actions_give_mirrored_trajectory(push_return):
+@pytest.mark.parametrize("seed", [3, 4])
+def test_mirrored_initial_condition_and_actions_give_mirrored_trajectory(push_return, seed):
+    """Replaying mirrored actions from the mirrored start reproduces the mirrored trajectory.
+
+    Not bit-exact: contact resolution is not exactly symmetric in floating point, and pushing is
+    unstable, so differences grow to ~0.3 mm and ~0.01 rad over a demo; tolerance 1 mm / 0.02 rad.
+    """
     class Replay:
         def __init__(self, actions):
             self.actions = actions
@@ -115,13 +121,14 @@ def test_mirrored_initial_condition_and_actions_give_mirrored_trajectory(push_re
             self.k += 1
             return self.actions[self.k - 1]
 
-    original = run_episode(push_return, PushReturnExpert(push_return.scene), seed=3, mode="left")
+    original = run_episode(push_return, PushReturnExpert(push_return.scene), seed=seed, mode="left")
     assert original.task_success
     ic = mirror_initial_condition(PlanarInitialCondition.from_dict(original.initial_condition))
     assert ic.mode == "right"
     mirrored = run_episode(push_return, Replay(mirror_action(original.frames["action"])), initial_condition=ic,
                            max_steps=original.n_frames)
-    np.testing.assert_allclose(mirrored.frames["state"], mirror_state(original.frames["state"]), atol=1e-4)
+    error = np.abs(mirrored.frames["state"] - mirror_state(original.frames["state"]))
+    assert error[:, [0, 1, 3, 4]].max() < 1e-3 and error[:, 2].max() < 0.02
     assert mirrored.task_success
 
 

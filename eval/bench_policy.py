@@ -1,0 +1,112 @@
+"""`lcdp bench policy`: time per control step and per replanning, embedding ring buffer vs re-encoding.
+
+With the ring buffer (DiffusionPolicySystem) every frame is encoded once, when it arrives; a
+replanning every n steps costs n single-frame encodes plus one denoising. Re-encoding the window
+at every replanning (what diffusion_policy and LeRobot do) costs T_o frame encodes plus the same
+denoising. Both are measured on the same policy object, side by side, for a range of T_o.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--preset", choices=["paper", "tiny"], default="paper")
+    parser.add_argument("--arch", choices=["unet_film", "unet_xattn", "dit"], default="unet_xattn")
+    parser.add_argument("--task", default="push-return", choices=["push-t", "push-return", "grasp-return"])
+    parser.add_argument("--contexts", default="2,16,48,92", help="comma-separated T_o values")
+    parser.add_argument("--n-action-steps", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=2, help="timed repetitions (after one warm-up)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads (0: torch's default; on a shared 2-core machine more than 1 can be far slower)")
+
+
+def _timed(fn, repeats: int) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def measure(preset: str, arch: str, task: str, context: int, n_action_steps: int, repeats: int, device: str) -> dict:
+    import torch
+
+    from lcdp.policy.config import DEFAULT_CAMERAS, DEFAULT_IMAGE_SHAPE, TASK_DIMS, PolicyConfig
+    from lcdp.policy.policy import DiffusionPolicy
+
+    task_meta = {"task": task, "dims": dict(TASK_DIMS[task]), "cameras": list(DEFAULT_CAMERAS),
+                 "image_shape": list(DEFAULT_IMAGE_SHAPE)}
+    config = PolicyConfig(arch=arch, preset=preset, context=context, n_action_steps=n_action_steps)
+    policy = DiffusionPolicy(config, task_meta).to(device).eval()
+    rng = np.random.default_rng(0)
+    h, w, _ = policy.task["image_shape"]
+    frames = {f"{c}_image": rng.integers(0, 256, (context, h, w, 3), dtype=np.uint8) for c in policy.cameras}
+    frames["proprio"] = rng.normal(size=(context, policy.proprio_dim)).astype(np.float32)
+    one = {k: v[-1] for k, v in frames.items()}
+    generator = torch.Generator().manual_seed(0)
+    sync = torch.cuda.synchronize if str(device).startswith("cuda") else (lambda: None)
+
+    def encode_one():
+        policy.encode_frame(one)
+        sync()
+
+    def encode_window():
+        policy.encode_frame(frames)
+        sync()
+
+    embeddings = policy.encode_frame(frames)
+
+    def denoise():
+        policy.predict_from_embeddings(embeddings, generator=generator)
+        sync()
+
+    t_one, t_window, t_denoise = (_timed(f, repeats) for f in (encode_one, encode_window, denoise))
+    n = n_action_steps
+    ring_replan = n * t_one + t_denoise
+    reencode_replan = t_window + t_denoise
+    return {
+        "context": context, "params": policy.param_counts()["total_params"],
+        "encode_frame_s": t_one, "encode_window_s": t_window, "denoise_s": t_denoise,
+        "ring": {"per_replan_s": ring_replan, "per_step_s": ring_replan / n, "encoder_s_per_replan": n * t_one},
+        "reencode": {"per_replan_s": reencode_replan, "per_step_s": reencode_replan / n,
+                     "encoder_s_per_replan": t_window},
+        "encoder_time_ratio": t_window / (n * t_one), "encoder_work_ratio": context / n,
+        "wall_time_ratio": reencode_replan / ring_replan,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    contexts = [int(c) for c in args.contexts.split(",")]
+    rows = []
+    for context in contexts:
+        rows.append(measure(args.preset, args.arch, args.task, context, args.n_action_steps, args.repeats, args.device))
+        r = rows[-1]
+        print(f"T_o={context}: encode 1 frame {r['encode_frame_s'] * 1e3:.1f} ms, window {r['encode_window_s']:.3f} s, "
+              f"denoise {r['denoise_s']:.3f} s", flush=True)
+    print(f"\nlcdp bench policy: {args.preset} {args.arch} on {args.device}, {args.n_action_steps} actions per replanning")
+    print(f"{'T_o':>4} {'ring: step ms':>14} {'replan s':>9} {'enc s':>7} | {'re-encode: step ms':>19} {'replan s':>9} "
+          f"{'enc s':>7} | {'encoder x':>9} {'wall x':>7}")
+    for r in rows:
+        print(f"{r['context']:>4} {r['ring']['per_step_s'] * 1e3:>14.1f} {r['ring']['per_replan_s']:>9.3f} "
+              f"{r['ring']['encoder_s_per_replan']:>7.3f} | {r['reencode']['per_step_s'] * 1e3:>19.1f} "
+              f"{r['reencode']['per_replan_s']:>9.3f} {r['reencode']['encoder_s_per_replan']:>7.3f} | "
+              f"{r['encoder_time_ratio']:>9.1f} {r['wall_time_ratio']:>7.2f}")
+    first, last = rows[0], rows[-1]
+    print(f"ring-buffer step time grows {last['ring']['per_step_s'] / first['ring']['per_step_s']:.2f}x from "
+          f"T_o={first['context']} to T_o={last['context']}")
+    print(json.dumps({"bench": "policy", "preset": args.preset, "arch": args.arch, "device": args.device,
+                      "n_action_steps": args.n_action_steps, "rows": rows}))
+    return 0
