@@ -1,0 +1,16 @@
+# The paper's grasp-and-return grid: UNet + cross-attention from images, data N/2, N, 2N (N = 24),
+# context lengths 4..48, 100k steps, 200 trials per cell.
+task: grasp-return
+out: runs/sweep-grasp-return-paper
+data: {n: [12, 24, 48], seed: 0, images: true, workers: 8}
+train:
+  arch: [unet_xattn]
+  obs: image
+  preset: paper
+  context: [4, 8, 16, 20, 24, 48]
+  history: [fixed]
+  seeds: [0]
+  steps: 100000
+  batch_size: 64
+  extra: ["--device", "cuda", "--workers", "8", "--val-every", "5000"]
+eval: {trials: 200, workers: 8, checkpoints: all, extra: ["--device", "cuda"]}

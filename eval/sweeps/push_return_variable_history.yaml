@@ -1,0 +1,16 @@
+# Variable-history training (Algorithm 1) against naive scaling at T_o = 80, low-data regime (N/2).
+task: push-return
+out: runs/sweep-push-return-vht
+data: {n: [24], seed: 0, images: true, workers: 8}
+train:
+  arch: [unet_xattn]
+  obs: image
+  preset: paper
+  context: [80]
+  history: [fixed, random_sprinkle, progressive]
+  min_context: 4
+  seeds: [0]
+  steps: 200000
+  batch_size: 64
+  extra: ["--device", "cuda", "--workers", "8", "--val-every", "5000", "--past", "short:4"]
+eval: {trials: 200, workers: 8, checkpoints: all, extra: ["--device", "cuda"]}
