@@ -354,7 +354,8 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
         f"on {ds.path} [{len(train_eps)} train / {len(val_eps)} val episodes] for steps {start}..{last} on {device}"
         f"{f' x{world} ranks' if world > 1 else ''}; params {policy.param_counts()}")
     t0, tick, seen = time.time(), time.time(), 0
-    bar = tqdm(range(start, last), initial=start, total=tc.steps, disable=not (main and progress), dynamic_ncols=True)
+    bar = tqdm(range(start, last), initial=start, total=tc.steps, disable=not (main and progress), dynamic_ncols=True,
+               mininterval=0.1 if sys.stderr.isatty() else 30.0)  # logs get a line every 30 s, not every step
     loss_val = float("nan")
     summary = {}
     for step in bar:
