@@ -29,6 +29,13 @@ def _push_return(cameras: bool = True, meshcat=None):
     return PushScene("push_return", cameras=cameras, meshcat=meshcat)
 
 
+@register("grasp-return")
+def _grasp_return(cameras: bool = True, meshcat=None):
+    from lcdp.envs.grasping import GraspScene
+
+    return GraspScene("grasp_return", cameras=cameras, meshcat=meshcat)
+
+
 def make_scene(task: str, *, cameras: bool = True, meshcat=None):
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")

@@ -172,3 +172,46 @@ task:
     rpy_deg: [180.0, 0.0, 90.0]
   # Mirroring a configuration across y = 0: q_i -> sign_i * q_i.
   mirror_joint_signs: [-1, 1, -1, 1, -1, 1, -1]
+
+  # ---- Task constants read by envs/grasping.py (GraspScene) -----------------
+  name: grasp-return
+  modes: [left, right]
+  control_rate: 10.0              # Hz, policy rate
+  # 60 s: the scripted expert needs about 30 s (two pick-and-places, the trip
+  # to neutral and the wait there); the rest is slack for policies.
+  time_limit: 60.0
+  object_model: brick
+  robot_model: iiwa
+  gripper_model: wsg
+  # Spawn: brick flat on its mat, uniform offset per axis around the mat
+  # centre and uniform yaw over a half turn (the brick is symmetric under pi).
+  spawn_position_noise: 0.03
+  spawn_yaw_range_deg: [-90.0, 90.0]
+  # Joint-space PD of the discrete plant (implicit, stable at 5 ms), with
+  # gravity compensation as feed-forward. Arm: N m/rad, N m s/rad; fingers: N/m, N s/m.
+  arm_pd_gains:
+    kp: [2000.0, 2000.0, 1500.0, 1500.0, 600.0, 300.0, 200.0]
+    kd: [200.0, 200.0, 120.0, 120.0, 40.0, 20.0, 10.0]
+  finger_pd_gains: {kp: 2000.0, kd: 30.0}
+  # Differential IK (action -> joint command) at the policy rate.
+  diff_ik:
+    substeps: 4                   # integration steps per policy period
+    joint_velocity_scale: 0.9     # of the iiwa's joint velocity limits
+    joint_centering_gain: 1.0     # 1/s, null-space pull toward q_neutral
+    # A target within these of the neutral pose is reached by moving the
+    # joints straight to q_neutral (joint space: path-independent posture).
+    neutral_snap: {position: 0.01, angle: 0.05}
+    # After an update the commanded pose is this far from the (cleaned)
+    # target: the target was clamped by what diff IK can do (counted).
+    reached: {position: 0.002, angle: 0.02}
+  # Commanded grasp-frame positions are clipped to this box (m); widths to
+  # wsg_opening_range.
+  workspace: {x: [0.20, 0.85], y: [-0.45, 0.45], z: [0.012, 0.75]}
+  # A rotation block whose SVD projection moves it more than this (Frobenius)
+  # counts as clipped.
+  rotation_projection_tolerance: 1.0e-3
+  # Monitor tolerances.
+  contact_tolerance: 0.0015       # m: the brick's lowest point this close to a surface touches it
+  neutral_joint_tolerance: 0.02   # rad, max over joints
+  neutral_width_tolerance: 0.005  # m
+  release_margin: 0.004           # m: fingers this much wider than the brick have let go

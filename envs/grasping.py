@@ -1,0 +1,587 @@
+"""The grasp-and-return scene: a 7-joint arm (iiwa14 kinematics) with a parallel-jaw gripper, a brick
+and two mats, as a Drake diagram (SPEC §3, issue 3).
+
+Diagram ports (exported):
+  input  `action`          13: commanded end-effector (wsg::grasp_frame) position (3, m), rotation
+                           matrix row-major (9) and gripper opening (1, m). `prepare_action` projects
+                           the rotation to the nearest rotation (SVD) and clips position and opening;
+                           the controller projects again, so a system wired straight to the port is
+                           safe too.
+  output `proprio`         13: measured end-effector position (3), rotation row-major (9), opening (1)
+  output `state`           17, privileged: brick position (3), the first two columns of the brick's
+                           rotation matrix (6, continuous; the third is their cross product), arm
+                           joint positions (7), gripper opening (1)
+  output `iiwa_position`, `wsg_position`   the joint / opening commands of the controller, the values
+                           Drake's IiwaDriver (position_only) and SchunkWsgDriver take on hardware
+  output `overhead_image`, `wrist_image`  ImageRgba8U, rendered when evaluated (if cameras are on)
+
+Control path (chosen for speed and robustness at the 5 ms plant step):
+  action -> `EndEffectorController` (Python, discrete, at the policy rate): differential IK
+  (Drake's DoDifferentialInverseKinematics QP on a 7-joint model of the arm: joint position and
+  velocity limits, a null-space pull toward q_neutral), integrated from the previous joint command
+  over a few substeps; the joint command is then ramped linearly over the period (first-order hold
+  with velocity feed-forward) into the plant's implicit PD controllers (the arm's seven joints and
+  the two fingers), with gravity compensation (Drake's InverseDynamics, C++) as feed-forward
+  actuation. Implicit PD is unconditionally stable at 5 ms with stiff gains, the only Python code
+  running at the plant rate is the ramp, and the controller exposes the same joint / opening
+  commands that Drake's IiwaDriver and SchunkWsgDriver take, under the model instance names
+  `iiwa` and `wsg` those drivers need, so the hardware issue swaps the plant PD for the drivers.
+  A target within `diff_ik.neutral_snap` of the neutral end-effector pose is reached by moving
+  the joints straight to q_neutral: the neutral posture is one joint configuration, whatever path
+  led there. A target that diff IK cannot reach within one period (out of reach, joint limits,
+  too far for the velocity limits) is approached as far as it allows and counted by
+  `prepare_action`'s flag (Env's `info["clipped_actions"]`), never an error.
+
+Task logic (all from the observation, so teleop and eval score the same way):
+  "moved to center": the brick's lowest point touches the table (z <= contact tolerance) at a
+  point inside the center region between the mats; "returned": the brick rests on a mat (lowest
+  point at the mat's top, its center over the mat) and the gripper has let go; "at neutral": the
+  arm's joints within `neutral_joint_tolerance` of q_neutral and the opening at the home opening;
+  "dropped": the brick's center off the table or below it. Time limit and rate: the `task:` block
+  of models/scenarios/grasp_return.yaml (60 s, 10 Hz).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsParameters,
+    DifferentialInverseKinematicsStatus,
+    DoDifferentialInverseKinematics,
+)
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import FixedOffsetFrame, JacobianWrtVariable, PdControllerGains
+from pydrake.systems.controllers import InverseDynamics
+from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import MatrixGain
+
+from lcdp.envs.monitor import MemoryTaskMonitor
+from lcdp.envs.scene import Scenario, add_cameras, add_plant, box_footprints, load_scenario, make_parser
+from lcdp.envs.task_spec import TaskSpec
+from lcdp.models import MODELS_DIR
+
+ACTION_DIM = 13
+PROPRIO_DIM = 13
+STATE_DIM = 17
+SCENE_VERSION = "1"
+
+
+# ---- small geometry helpers ---------------------------------------------------------------------
+def project_rotation(M: np.ndarray) -> tuple[np.ndarray, float]:
+    """The rotation nearest to `M` (Frobenius norm, via SVD) and how far it moved (Frobenius).
+
+    `RotationMatrix(M)` accepts a non-orthonormal M silently; every rotation of an action goes
+    through here first. A degenerate M (e.g. all zeros) still gives a valid rotation.
+    """
+    M = np.asarray(M, dtype=float).reshape(3, 3)
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    return R, float(np.linalg.norm(R - M))
+
+
+def pose_to_vector(X: RigidTransform, width: float) -> np.ndarray:
+    """(position, rotation row-major, opening): the 13-vector layout of actions and proprio."""
+    return np.concatenate([X.translation(), X.rotation().matrix().reshape(-1), [width]])
+
+
+def vector_to_pose(v: np.ndarray) -> tuple[RigidTransform, float]:
+    """The inverse of `pose_to_vector` (the rotation is projected first)."""
+    v = np.asarray(v, dtype=float)
+    R, _ = project_rotation(v[3:12])
+    return RigidTransform(RotationMatrix(R), v[:3]), float(v[12])
+
+
+def brick_pose_from_state(state: np.ndarray) -> RigidTransform:
+    s = np.asarray(state, dtype=float)
+    c1, c2 = s[3:6], s[6:9]
+    R, _ = project_rotation(np.column_stack([c1, c2, np.cross(c1, c2)]))
+    return RigidTransform(RotationMatrix(R), s[:3])
+
+
+def pose_error(X: RigidTransform, Y: RigidTransform) -> tuple[float, float]:
+    """(distance, rotation angle) between two poses."""
+    angle = (X.rotation().inverse() @ Y.rotation()).ToAngleAxis().angle()
+    return float(np.linalg.norm(X.translation() - Y.translation())), float(abs(angle))
+
+
+def box_corners(X_WB: RigidTransform, size) -> np.ndarray:
+    h = np.asarray(size, dtype=float) / 2
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    return (X_WB.rotation().matrix() @ (signs * h).T).T + X_WB.translation()
+
+
+def extent_along(R_WB: np.ndarray, size, axis_W: np.ndarray) -> float:
+    """Width of a box (rotation R_WB, edge lengths `size`) measured along a world direction."""
+    return float(np.sum(np.abs(R_WB.T @ axis_W) * np.asarray(size, dtype=float)))
+
+
+# ---- the arm's differential IK ---------------------------------------------------------------------
+class ArmDiffIk:
+    """Differential IK of the arm alone (7 joints, the grasp frame on iiwa_link_7).
+
+    `step(q, X_target, width)` moves a joint command toward a target end-effector pose for one policy
+    period and says whether the target was reached; it is a pure function of its arguments.
+    """
+
+    def __init__(self, task: dict, period: float):
+        self.period = period
+        cfg = task["diff_ik"]
+        self.substeps = int(cfg["substeps"])
+        self.dt = period / self.substeps
+        self.plant = MultibodyPlant(0.0)
+        parser = make_parser(self.plant)
+        (arm,) = parser.AddModels(str(MODELS_DIR / "iiwa14" / "iiwa14.sdf"))
+        self.plant.WeldFrames(self.plant.world_frame(), self.plant.GetFrameByName("iiwa_link_0", arm))
+        X_7G = RigidTransform(RollPitchYaw(np.deg2rad(task["X_7G"]["rpy_deg"])), task["X_7G"]["translation"])
+        self.G = self.plant.AddFrame(FixedOffsetFrame("grasp_frame", self.plant.GetFrameByName("iiwa_link_7", arm), X_7G))
+        self.plant.Finalize()
+        self.context = self.plant.CreateDefaultContext()
+        self.q_neutral = np.array(task["q_neutral"], dtype=float)
+        lo, hi = self.plant.GetPositionLowerLimits(), self.plant.GetPositionUpperLimits()
+        margin = 0.02
+        self.q_lo, self.q_hi = lo + margin, hi - margin
+        self.v_max = float(cfg["joint_velocity_scale"]) * self.plant.GetVelocityUpperLimits()
+        p = DifferentialInverseKinematicsParameters(7, 7)
+        p.set_time_step(self.dt)
+        p.set_joint_position_limits((self.q_lo, self.q_hi))
+        p.set_joint_velocity_limits((-self.v_max, self.v_max))
+        p.set_nominal_joint_position(self.q_neutral)
+        p.set_joint_centering_gain(float(cfg["joint_centering_gain"]) * np.eye(7))
+        self.params = p
+        self.X_neutral = self.fk(self.q_neutral)
+        self.snap_position = float(cfg["neutral_snap"]["position"])
+        self.snap_angle = float(cfg["neutral_snap"]["angle"])
+        self.reached_position = float(cfg["reached"]["position"])
+        self.reached_angle = float(cfg["reached"]["angle"])
+
+    def fk(self, q: np.ndarray) -> RigidTransform:
+        self.plant.SetPositions(self.context, q)
+        return self.G.CalcPoseInWorld(self.context)
+
+    def near_neutral(self, X: RigidTransform) -> bool:
+        d, a = pose_error(X, self.X_neutral)
+        return d <= self.snap_position and a <= self.snap_angle
+
+    def step(self, q: np.ndarray, X_target: RigidTransform) -> tuple[np.ndarray, bool]:
+        """(next joint command, whether the target was clamped) after one policy period."""
+        q = np.clip(np.asarray(q, dtype=float), self.q_lo, self.q_hi)
+        if self.near_neutral(X_target):
+            # Joint space: straight to q_neutral at the joints' speed limits.
+            step = np.clip(self.q_neutral - q, -self.v_max * self.period, self.v_max * self.period)
+            return q + step, False
+        world = self.plant.world_frame()
+        zero = np.zeros(7)
+        for _ in range(self.substeps):
+            self.plant.SetPositions(self.context, q)
+            X = self.G.CalcPoseInWorld(self.context)
+            J = self.plant.CalcJacobianSpatialVelocity(
+                self.context, JacobianWrtVariable.kV, self.G, np.zeros(3), world, world)
+            aa = (X_target.rotation() @ X.rotation().inverse()).ToAngleAxis()
+            V = np.concatenate([aa.axis() * aa.angle(), X_target.translation() - X.translation()]) / self.dt
+            result = DoDifferentialInverseKinematics(q, zero, V, J, self.params)
+            if result.status == DifferentialInverseKinematicsStatus.kNoSolutionFound:
+                break
+            q = np.clip(q + result.joint_velocities * self.dt, self.q_lo, self.q_hi)
+        d, a = pose_error(self.fk(q), X_target)
+        return q, bool(d > self.reached_position or a > self.reached_angle)
+
+
+class EndEffectorController(LeafSystem):
+    """`action` (13) -> joint and finger desired states, by differential IK at the policy rate.
+
+    Discrete state: previous and current arm command (7 + 7), previous and current opening
+    (1 + 1), the time of the last update, and the number of updates whose target was clamped.
+    Outputs ramp linearly from the previous to the current command over one period.
+    """
+
+    N_STATE = 18
+
+    def __init__(self, ik: ArmDiffIk, width_range: tuple[float, float], workspace: dict,
+                 projection_tolerance: float = 1e-3):
+        super().__init__()
+        self.ik = ik
+        self.projection_tolerance = projection_tolerance
+        self.period = ik.period
+        self.width_lo, self.width_hi = width_range
+        self.box_lo = np.array([workspace["x"][0], workspace["y"][0], workspace["z"][0]], dtype=float)
+        self.box_hi = np.array([workspace["x"][1], workspace["y"][1], workspace["z"][1]], dtype=float)
+        self._memo: dict = {}
+        self.DeclareVectorInputPort("action", ACTION_DIM)
+        default = np.concatenate([ik.q_neutral, ik.q_neutral, [0.1, 0.1, 0.0, 0.0]])
+        self._xd = self.DeclareDiscreteState(BasicVector(default))
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        deps = {self.time_ticket(), self.xd_ticket()}
+        self.DeclareVectorOutputPort("arm_desired_state", 14, self._calc_arm, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("wsg_desired_state", 4, self._calc_wsg, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("iiwa_position", 7, self._calc_iiwa_position, prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort("wsg_position", 1, self._calc_wsg_position, prerequisites_of_calc={self.xd_ticket()})
+
+    # -- pure pieces, shared with GraspScene.prepare_action --
+    def clean(self, action: np.ndarray) -> tuple[np.ndarray, bool, bool]:
+        """(cleaned action, rotation projected materially, position or opening clipped)."""
+        a = np.asarray(action, dtype=float).reshape(-1).copy()
+        R, moved = project_rotation(a[3:12])
+        if moved > 1e-12:  # (an orthonormal block stays bit-identical: cleaning is idempotent)
+            a[3:12] = R.reshape(-1)
+        p = np.clip(a[:3], self.box_lo, self.box_hi)
+        w = float(np.clip(a[12], self.width_lo, self.width_hi))
+        clipped = bool(np.any(p != a[:3]) or w != a[12])
+        a[:3], a[12] = p, w
+        return a, moved > self.projection_tolerance, clipped
+
+    def solve(self, q_cmd: np.ndarray, cleaned: np.ndarray) -> tuple[np.ndarray, bool]:
+        key = (np.asarray(q_cmd, dtype=float).tobytes(), np.asarray(cleaned, dtype=float).tobytes())
+        if key not in self._memo:
+            X, _ = vector_to_pose(cleaned)
+            if len(self._memo) > 4:
+                self._memo.clear()
+            self._memo[key] = self.ik.step(q_cmd, X)
+        q, limited = self._memo[key]
+        return q.copy(), limited
+
+    @staticmethod
+    def initial_state(q: np.ndarray, width: float) -> np.ndarray:
+        return np.concatenate([q, q, [width, width, 0.0, 0.0]])
+
+    # -- the system --
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(self._xd).get_value()
+        cleaned, _, _ = self.clean(self.get_input_port(0).Eval(context))
+        q_cmd = x[7:14]
+        q_next, limited = self.solve(q_cmd, cleaned)
+        new = np.concatenate([q_cmd, q_next, [x[15], cleaned[12], context.get_time(), x[17] + limited]])
+        discrete_state.get_mutable_vector(self._xd).SetFromVector(new)
+
+    def _ramp(self, context):
+        x = context.get_discrete_state(self._xd).get_value()
+        s = (context.get_time() - x[16]) / self.period
+        moving = s < 1.0
+        s = min(max(s, 0.0), 1.0)
+        q = x[:7] + s * (x[7:14] - x[:7])
+        v = (x[7:14] - x[:7]) / self.period if moving else np.zeros(7)
+        w = x[14] + s * (x[15] - x[14])
+        vw = (x[15] - x[14]) / self.period if moving else 0.0
+        return q, v, w, vw
+
+    def _calc_arm(self, context, output):
+        q, v, _, _ = self._ramp(context)
+        output.SetFromVector(np.concatenate([q, v]))
+
+    def _calc_wsg(self, context, output):
+        _, _, w, vw = self._ramp(context)
+        output.SetFromVector([-w / 2, w / 2, -vw / 2, vw / 2])
+
+    def _calc_iiwa_position(self, context, output):
+        output.SetFromVector(context.get_discrete_state(self._xd).get_value()[7:14])
+
+    def _calc_wsg_position(self, context, output):
+        output.SetFromVector([context.get_discrete_state(self._xd).get_value()[15]])
+
+
+class GraspObservation(LeafSystem):
+    """Plant state and body poses -> `proprio` (13) and privileged `state` (17)."""
+
+    def __init__(self, plant: MultibodyPlant, brick_body, gripper_body, X_bodyG: RigidTransform,
+                 arm_q: list[int], finger_q: tuple[int, int]):
+        super().__init__()
+        self._brick = brick_body.index()
+        self._gripper = gripper_body.index()
+        self._X_bodyG = X_bodyG
+        self._arm_q = np.asarray(arm_q)
+        self._left, self._right = finger_q
+        self._poses = self.DeclareAbstractInputPort("body_poses", plant.get_body_poses_output_port().Allocate())
+        self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self.DeclareVectorOutputPort("proprio", PROPRIO_DIM, self._calc_proprio)
+        self.DeclareVectorOutputPort("state", STATE_DIM, self._calc_state)
+
+    def _width(self, context) -> float:
+        x = self._x.Eval(context)
+        return float(x[self._right] - x[self._left])
+
+    def _calc_proprio(self, context, output):
+        X_WG = self._poses.Eval(context)[self._gripper] @ self._X_bodyG
+        output.SetFromVector(pose_to_vector(X_WG, self._width(context)))
+
+    def _calc_state(self, context, output):
+        X_WB = self._poses.Eval(context)[self._brick]
+        R = X_WB.rotation().matrix()
+        x = self._x.Eval(context)
+        output.SetFromVector(np.concatenate([X_WB.translation(), R[:, 0], R[:, 1], x[self._arm_q], [self._width(context)]]))
+
+
+@dataclass(frozen=True)
+class GraspInitialCondition:
+    """Where a grasp-and-return episode starts: the mode, the brick's planar pose on its mat, the arm."""
+
+    mode: str
+    brick_xy: tuple[float, float]
+    brick_yaw: float
+    q_arm: tuple[float, ...]
+    gripper_width: float
+
+    def to_dict(self) -> dict:
+        return {"mode": self.mode, "brick_xy": list(self.brick_xy), "brick_yaw": self.brick_yaw,
+                "q_arm": list(self.q_arm), "gripper_width": self.gripper_width}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GraspInitialCondition":
+        return cls(d["mode"], tuple(float(v) for v in d["brick_xy"]), float(d["brick_yaw"]),
+                   tuple(float(v) for v in d["q_arm"]), float(d["gripper_width"]))
+
+
+class GraspScene:
+    """The grasp-and-return scene: its diagram, its task constants and its task logic."""
+
+    def __init__(self, scenario_name: str = "grasp_return", *, cameras: bool = True, meshcat=None):
+        scenario, task = load_scenario(scenario_name)
+        self.scenario: Scenario = scenario
+        self.params = task
+        self.control_period = 1.0 / float(task["control_rate"])
+        self.brick_size = np.array(task["brick_size"], dtype=float)
+        self.q_neutral = np.array(task["q_neutral"], dtype=float)
+        self.home_width = float(task["wsg_home_opening"])
+        self.width_range = tuple(float(v) for v in task["wsg_opening_range"])
+        self.spec = TaskSpec(
+            name=task["name"],
+            modes=tuple(task["modes"]),
+            fps=float(task["control_rate"]),
+            time_limit=float(task["time_limit"]),
+            dims={"proprio": PROPRIO_DIM, "action": ACTION_DIM, "state": STATE_DIM},
+            scene_version=SCENE_VERSION,
+            layout={
+                "proprio": ["ee_x", "ee_y", "ee_z", *[f"ee_R{i}{j}" for i in range(3) for j in range(3)], "gripper_width"],
+                "action": ["target_x", "target_y", "target_z",
+                           *[f"target_R{i}{j}" for i in range(3) for j in range(3)], "target_gripper_width"],
+                "state": ["brick_x", "brick_y", "brick_z",
+                          "brick_R00", "brick_R10", "brick_R20", "brick_R01", "brick_R11", "brick_R21",
+                          *[f"iiwa_joint_{k}" for k in range(1, 8)], "gripper_width"],
+            },
+        )
+
+        builder = DiagramBuilder()
+        plant, scene_graph = add_plant(builder, scenario)
+        plant.Finalize()
+        self.plant, self.scene_graph = plant, scene_graph
+        arm = plant.GetModelInstanceByName(task["robot_model"])
+        wsg = plant.GetModelInstanceByName(task["gripper_model"])
+        self.arm, self.wsg = arm, wsg
+        self.brick_body = plant.GetBodyByName(task["object_model"], plant.GetModelInstanceByName(task["object_model"]))
+        self.arm_joints = [plant.GetJointByName(f"iiwa_joint_{k}", arm) for k in range(1, 8)]
+        self.left_joint = plant.GetJointByName("left_finger_sliding_joint", wsg)
+        self.right_joint = plant.GetJointByName("right_finger_sliding_joint", wsg)
+        gains = task["arm_pd_gains"]
+        for k, index in enumerate(plant.GetJointActuatorIndices(arm)):
+            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=gains["kp"][k], d=gains["kd"][k]))
+        fg = task["finger_pd_gains"]
+        for index in plant.GetJointActuatorIndices(wsg):
+            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=fg["kp"], d=fg["kd"]))
+
+        self.ik = ArmDiffIk(task, self.control_period)
+        self.controller = builder.AddNamedSystem(
+            "ee_controller", EndEffectorController(self.ik, self.width_range, task["workspace"],
+                                                  float(task["rotation_projection_tolerance"])))
+        builder.Connect(self.controller.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(arm))
+        builder.Connect(self.controller.GetOutputPort("wsg_desired_state"), plant.get_desired_state_input_port(wsg))
+        builder.ExportInput(self.controller.get_input_port(0), "action")
+        builder.ExportOutput(self.controller.GetOutputPort("iiwa_position"), "iiwa_position")
+        builder.ExportOutput(self.controller.GetOutputPort("wsg_position"), "wsg_position")
+
+        # Gravity compensation of the arm (and fingers) as feed-forward actuation (C++ systems).
+        gravity = builder.AddNamedSystem(
+            "gravity_compensation", InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation))
+        builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
+        for instance in (arm, wsg):
+            indices = plant.GetJointActuatorIndices(instance)
+            select = np.zeros((len(indices), plant.num_velocities()))
+            for row, index in enumerate(indices):
+                select[row, plant.get_joint_actuator(index).joint().velocity_start()] = 1.0
+            gain = builder.AddNamedSystem(f"gravity_{plant.GetModelInstanceName(instance)}", MatrixGain(select))
+            builder.Connect(gravity.get_output_port_generalized_force(), gain.get_input_port())
+            builder.Connect(gain.get_output_port(), plant.get_actuation_input_port(instance))
+
+        gripper_body = plant.GetBodyByName("body", wsg)
+        G = plant.GetFrameByName("grasp_frame", wsg)
+        X_bodyG = G.GetFixedPoseInBodyFrame()
+        observation = builder.AddNamedSystem("observation", GraspObservation(
+            plant, self.brick_body, gripper_body, X_bodyG, [j.position_start() for j in self.arm_joints],
+            (self.left_joint.position_start(), self.right_joint.position_start())))
+        builder.Connect(plant.get_body_poses_output_port(), observation.GetInputPort("body_poses"))
+        builder.Connect(plant.get_state_output_port(), observation.GetInputPort("plant_state"))
+        builder.ExportOutput(observation.GetOutputPort("proprio"), "proprio")
+        builder.ExportOutput(observation.GetOutputPort("state"), "state")
+        self.cameras = cameras
+        if cameras:
+            for name, sensor in add_cameras(builder, plant, scene_graph, scenario.cameras).items():
+                builder.ExportOutput(sensor.color_image_output_port(), f"{name}_image")
+        if meshcat is not None:
+            from pydrake.geometry import MeshcatVisualizer
+
+            MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+        self.diagram: Diagram = builder.Build()
+        self._root_context: Context | None = None
+        self.projected_rotations = 0  # actions whose rotation block the projection moved materially
+        self.ik_limited_actions = 0  # actions diff IK could not reach within one period
+
+        # Places (world frame).
+        self.table = next(iter(box_footprints(plant, scene_graph, "table", world=True).values()))
+        mats = box_footprints(plant, scene_graph, "mats", world=True)
+        self.mats = {mode: next(p for name, p in mats.items() if name.startswith(mode)) for mode in self.spec.modes}
+        self.table_z = float(task["table_top_z"])
+        self.mat_z = float(task["mat_top_z"])
+        c, s = np.array(task["center_region"]["center"]), np.array(task["center_region"]["size"]) / 2
+        self.center_region = shapely.box(c[0] - s[0], c[1] - s[1], c[0] + s[0], c[1] + s[1])
+        self.X_home = self.ik.X_neutral
+        self.neutral_vector = pose_to_vector(self.X_home, self.home_width)
+
+    # ---- initial conditions -------------------------------------------------------------------
+    def sample_initial_condition(self, rng: np.random.Generator, mode: str) -> GraspInitialCondition:
+        if mode not in self.spec.modes:
+            raise ValueError(f"{self.spec.name} has modes {self.spec.modes}, not {mode!r}")
+        p = self.params
+        cx, cy = p["mat_centers"][mode]
+        noise = float(p["spawn_position_noise"])
+        xy = (cx + rng.uniform(-noise, noise), cy + rng.uniform(-noise, noise))
+        yaw = np.deg2rad(rng.uniform(*p["spawn_yaw_range_deg"]))
+        return GraspInitialCondition(mode, (float(xy[0]), float(xy[1])), float(yaw),
+                                     tuple(float(v) for v in self.q_neutral), self.home_width)
+
+    def brick_rest_pose(self, xy, yaw: float, surface_z: float) -> RigidTransform:
+        return RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], surface_z + self.brick_size[2] / 2])
+
+    def set_initial_condition(self, root_context: Context, ic: GraspInitialCondition) -> None:
+        self._root_context = root_context
+        self.projected_rotations = 0
+        self.ik_limited_actions = 0
+        plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
+        self.plant.SetFreeBodyPose(plant_context, self.brick_body, self.brick_rest_pose(ic.brick_xy, ic.brick_yaw, self.mat_z))
+        self.plant.SetFreeBodySpatialVelocity(plant_context, self.brick_body, SpatialVelocity(np.zeros(3), np.zeros(3)))
+        self.plant.SetPositions(plant_context, self.arm, np.asarray(ic.q_arm, dtype=float))
+        self.plant.SetVelocities(plant_context, self.arm, np.zeros(7))
+        self.plant.SetPositions(plant_context, self.wsg, [-ic.gripper_width / 2, ic.gripper_width / 2])
+        self.plant.SetVelocities(plant_context, self.wsg, np.zeros(2))
+        controller_context = self.controller.GetMyMutableContextFromRoot(root_context)
+        controller_context.SetDiscreteState(EndEffectorController.initial_state(np.asarray(ic.q_arm), ic.gripper_width))
+
+    def initial_action(self, ic: GraspInitialCondition) -> np.ndarray:
+        return pose_to_vector(self.ik.fk(np.asarray(ic.q_arm, dtype=float)), ic.gripper_width)
+
+    def prepare_action(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Project the rotation, clip position and opening; flag any of that, a rotation that moved
+        materially, or a target diff IK cannot reach within the period (then it goes as far as it can)."""
+        cleaned, projected, clipped = self.controller.clean(action)
+        self.projected_rotations += int(projected)
+        limited = False
+        if self._root_context is not None:
+            x = self.controller.GetMyContextFromRoot(self._root_context).get_discrete_state(0).get_value()
+            _, limited = self.controller.solve(x[7:14], cleaned)
+            self.ik_limited_actions += int(limited)
+        return cleaned, bool(projected or clipped or limited)
+
+    # ---- task logic ----------------------------------------------------------------------------
+    def new_monitor(self, mode: str) -> MemoryTaskMonitor:
+        return MemoryTaskMonitor(mode=mode)
+
+    def places(self, obs: dict) -> dict:
+        """What the monitor needs, from one observation."""
+        p = self.params
+        state = np.asarray(obs["state"], dtype=float)
+        X_WB = brick_pose_from_state(state)
+        corners = box_corners(X_WB, self.brick_size)
+        z_min = float(corners[:, 2].min())
+        tol = float(p["contact_tolerance"])
+        touching = corners[corners[:, 2] <= z_min + 0.002]
+        center_xy = shapely.Point(*X_WB.translation()[:2])
+        at_center = z_min <= self.table_z + tol and any(
+            self.center_region.contains(shapely.Point(c[0], c[1])) for c in touching)
+        X_WG, width = vector_to_pose(obs["proprio"])
+        held = (np.linalg.norm(X_WG.translation() - X_WB.translation()) < 0.08 and width < extent_along(
+            X_WB.rotation().matrix(), self.brick_size, X_WG.rotation().col(0)) + float(p["release_margin"]))
+        at_spawn = None
+        if not held and self.mat_z - 0.003 <= z_min <= self.mat_z + tol:
+            at_spawn = next((m for m, mat in self.mats.items() if mat.contains(center_xy)), None)
+        q = state[9:16]
+        at_neutral = bool(np.abs(q - self.q_neutral).max() <= p["neutral_joint_tolerance"]
+                          and abs(state[16] - self.home_width) <= p["neutral_width_tolerance"])
+        dropped = not self.table.contains(center_xy) or X_WB.translation()[2] < self.table_z - 0.02
+        return {"at_center": bool(at_center), "at_spawn": at_spawn, "at_neutral": at_neutral,
+                "dropped": bool(dropped), "held": bool(held)}
+
+    def update_monitor(self, monitor, t: float, obs: dict) -> None:
+        places = self.places(obs)
+        monitor.update(t, at_center=places["at_center"], at_spawn=places["at_spawn"],
+                       at_neutral=places["at_neutral"], dropped=places["dropped"])
+
+    def robot_and_command(self, frames: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Measured end-effector poses + openings, commanded ones, and the neutral one (all 13-wide,
+        the same layout), for `memory_gap`: at neutral the measured pose is the forward kinematics of
+        q_neutral, which the controller reaches in joint space."""
+        return frames["proprio"].astype(float), frames["action"].astype(float), self.neutral_vector
+
+    def episode_info(self, frames: dict) -> dict:
+        """Per-demo numbers for the dataset: the first finger contact relative to the brick's center,
+        and the side-dependent memory gap. Pure function of the recorded frames."""
+        info = {}
+        contact = first_contact_offset(self, frames)
+        if contact is not None:
+            info.update(contact)
+        gap = side_dependent_gap(self, frames)
+        if gap is not None:
+            info["memory_gap_side"] = gap
+        return info
+
+
+def first_contact_offset(scene: GraspScene, frames: dict, margin: float = 0.002) -> dict | None:
+    """Where the fingers first touched the brick, relative to its center, in the contacted face.
+
+    The first frame where the gripper, within 6 cm of the brick, has closed to the brick's extent
+    along the closing axis (+ `margin`): the pads touch the faces there. The pads are centered on
+    the grasp frame, so the contact location is the grasp frame's position relative to the brick's
+    center, split into `lateral` (in the face, horizontal: along the brick's long axis for the usual
+    grasp) and `vertical` (along the approach axis); `contact_offset` is |lateral| (the paper's
+    measure: the expert grasps at the center of the long side), `contact_offset_norm` both together.
+    """
+    for t in range(len(frames["action"])):
+        X_WB = brick_pose_from_state(frames["state"][t])
+        X_WG, width = vector_to_pose(frames["proprio"][t])
+        d = X_WG.translation() - X_WB.translation()
+        x_G, z_G = X_WG.rotation().col(0), X_WG.rotation().col(2)
+        if np.linalg.norm(d) > 0.06:
+            continue
+        if width <= extent_along(X_WB.rotation().matrix(), scene.brick_size, x_G) + margin:
+            lateral = float(d @ X_WG.rotation().col(1))
+            vertical = float(-(d @ z_G))  # + when the pads' center is above the brick's center
+            return {"contact_offset": abs(lateral), "contact_offset_lateral": lateral,
+                    "contact_offset_vertical": vertical, "contact_offset_norm": float(np.hypot(lateral, vertical)),
+                    "contact_frame": t}
+    return None
+
+
+def side_dependent_gap(scene: GraspScene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> int | None:
+    """The memory gap that matters for this task, in frames: from the last frame off neutral before
+    the final rest there (as in `memory_gap`) to the first action after it that carries the brick
+    sideways (commanded opening below `closed` and the commanded y moving by more than `move` from
+    the previous action): the carry back to a mat, the first action that depends on the side.
+    Longer than `memory_gap`'s G, which ends at the first action off neutral (here the
+    side-independent grasp at the center)."""
+    robot, command, neutral = scene.robot_and_command(frames)
+    off_r = np.linalg.norm(robot - neutral, axis=1) > 1e-3
+    off_c = np.linalg.norm(command - neutral, axis=1) > 1e-3
+    rest = np.flatnonzero(~off_r & ~off_c)
+    if len(rest) == 0:
+        return None
+    start = end = int(rest[-1])
+    while start > 0 and not off_r[start - 1] and not off_c[start - 1]:
+        start -= 1
+    before = np.flatnonzero(off_r[:start])
+    t = np.arange(len(command))
+    sideways = (t > end + 1) & (command[:, 12] < closed) & (np.abs(command[:, 1] - np.roll(command[:, 1], 1)) > move)
+    side = np.flatnonzero(sideways)
+    if len(before) == 0 or len(side) == 0:
+        return None
+    return int(side[0]) - int(before[-1])
