@@ -30,12 +30,12 @@ from lcdp.envs.grasping import brick_pose_from_state, pose_to_vector, vector_to_
 
 @dataclass
 class GraspExpertConfig:
-    transit_speed: float = 0.32  # m/s, average over a free move
+    transit_speed: float = 0.35  # m/s, average over a free move
     carry_speed: float = 0.22  # m/s, average with the brick in hand
-    turn_speed: float = 1.2  # rad/s, average
+    turn_speed: float = 1.0  # rad/s, average (min-jerk peak 1.9: under the wrist's limit)
     min_move: float = 0.5  # s, shortest segment
     pre_grasp_height: float = 0.07  # m above the grasp along the approach
-    descend_time: float = 0.6
+    descend_time: float = 0.5
     close_time: float = 0.4
     squeeze_time: float = 0.2
     lift_height: float = 0.05
@@ -49,8 +49,8 @@ class GraspExpertConfig:
     open_margin: float = 0.02  # per side, opening beyond the brick before closing
     closed_width: float = 0.0  # commanded while holding (the fingers stop on the brick)
     center_offset: float = 0.02  # m, uniform per axis around the center region's middle
-    center_yaw_deg: float = 90.0  # uniform in [-this, this], drawn independently of the mode
-    wait_frames: int = 10  # frames held at neutral after the arm has arrived
+    center_yaw_deg: float = 45.0  # uniform in [-this, this], drawn independently of the mode
+    wait_frames: int = 9  # frames held at neutral after the arm has arrived
     arrived_tolerance: float = 5e-4  # |proprio - neutral| (13-vector norm) that counts as arrived
 
 
@@ -98,8 +98,8 @@ def _up(X: RigidTransform, dz: float) -> RigidTransform:
     return RigidTransform(X.rotation(), X.translation() + [0, 0, dz])
 
 
-def _wrap_half_turn(a: float) -> float:
-    return (a + np.pi / 2) % np.pi - np.pi / 2
+def _wrap_full_turn(a: float) -> float:
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 class GraspReturnExpert:
@@ -174,8 +174,14 @@ class GraspReturnExpert:
         X_WG, _ = vector_to_pose(obs["proprio"])
         X_GB = X_WG.InvertAndCompose(X_WB)
         yaw_now = float(RollPitchYaw(X_WB.rotation()).yaw_angle())
-        # The brick is symmetric under a half turn: take the target yaw nearest to the current one.
-        yaw = yaw_now + _wrap_half_turn(target[2] - yaw_now)
+        # The brick is symmetric under a half turn: of the two equivalent target yaws take the one
+        # that leaves the gripper's closing axis within a quarter turn of its home direction (+y),
+        # so the wrist (joint 7) never nears its limits.
+        x_G = X_WG.rotation().col(0)
+        gripper_yaw = float(np.arctan2(x_G[1], x_G[0]) - np.pi / 2)
+        yaw = min((target[2] + k * np.pi for k in (-1, 0, 1, 2)),
+                  key=lambda y: abs(_wrap_full_turn(gripper_yaw + _wrap_full_turn(y - yaw_now))))
+        yaw = yaw_now + _wrap_full_turn(yaw - yaw_now)
         X_WB_place = RigidTransform(RollPitchYaw(0, 0, yaw),
                                     [target[0], target[1], surface_z + self.size[2] / 2 + c.drop_height])
         X_place = X_WB_place @ X_GB.inverse()

@@ -1,0 +1,147 @@
+"""The scripted grasp-and-return expert: determinism, one neutral posture, side-free center pose."""
+
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+stats = pytest.importorskip("scipy.stats")
+
+import lcdp.envs  # noqa: E402
+from lcdp.datagen.grasp_expert import GraspReturnExpert  # noqa: E402
+from lcdp.datagen.memory_gap import memory_gap  # noqa: E402
+from lcdp.datagen.rollout import run_episode  # noqa: E402
+from lcdp.envs.grasping import brick_pose_from_state  # noqa: E402
+
+N_PER_SIDE = 50
+
+
+def _run_until(env, expert, seed, mode, stage, extra_frames=0):
+    """Roll the expert out until it starts `stage` (+ `extra_frames` steps); returns the last obs."""
+    obs, _ = env.reset(seed=seed, mode=mode)
+    expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
+    left = None
+    while left is None or left > 0:
+        obs, info = env.step(expert.act(obs))
+        if left is None and any(s == stage for s, _ in expert.log):
+            left = extra_frames
+        elif left is not None:
+            left -= 1
+        assert not info["done"], info
+    return obs
+
+
+def _center_poses(args):
+    seeds, mode = args
+    env = lcdp.envs.make("grasp-return", cameras=False)
+    expert = GraspReturnExpert(env.scene)
+    out = []
+    for seed in seeds:
+        obs = _run_until(env, expert, seed, mode, "neutral")
+        assert env.monitor.has("center")
+        X = brick_pose_from_state(obs["state"])
+        yaw = np.arctan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0])
+        tx, ty, tyaw = expert.center_target
+        out.append([*X.translation(), yaw, tx, ty, tyaw])
+    return np.array(out)
+
+
+def _wrap_half(a):
+    return (np.asarray(a) + np.pi / 2) % np.pi - np.pi / 2
+
+
+def _same_distribution(a, b, names, fraction=0.3):
+    for k, name in enumerate(names):
+        ks = stats.ks_2samp(a[:, k], b[:, k])
+        spread = np.sqrt(0.5 * (a[:, k].var() + b[:, k].var()))
+        if ks.pvalue < 0.01 or abs(a[:, k].mean() - b[:, k].mean()) > fraction * spread:
+            return False, f"{name}: KS p={ks.pvalue:.3g}, means {a[:, k].mean():.4f} vs {b[:, k].mean():.4f}, spread {spread:.4f}"
+    return True, ""
+
+
+def test_brick_pose_at_center_is_distributed_the_same_for_both_sides():
+    """50 demos per side (independent seeds), run until the arm leaves for neutral."""
+    ctx = mp.get_context("spawn")
+    left_seeds, right_seeds = list(range(N_PER_SIDE)), list(range(1000, 1000 + N_PER_SIDE))
+    jobs = [(left_seeds[::2], "left"), (right_seeds[::2], "right"), (left_seeds[1::2], "left"), (right_seeds[1::2], "right")]
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        parts = list(pool.map(_center_poses, jobs))
+    left, right = np.vstack([parts[0], parts[2]]), np.vstack([parts[1], parts[3]])
+    for side in (left, right):
+        side[:, 3] = _wrap_half(side[:, 3])
+    names = ["x", "y", "yaw"]
+    pose = lambda s: np.column_stack([s[:, 0], s[:, 1], s[:, 3]])  # noqa: E731
+    ok, why = _same_distribution(pose(left), pose(right), names)
+    assert ok, why
+    # The brick lands where it was meant to, with an error that does not depend on the side.
+    err = lambda s: np.column_stack([s[:, 0] - s[:, 4], s[:, 1] - s[:, 5], _wrap_half(s[:, 3] - s[:, 6])])  # noqa: E731
+    el, er = err(left), err(right)
+    assert np.abs(el[:, :2]).max() < 0.004 and np.abs(er[:, :2]).max() < 0.004
+    assert np.abs(el[:, 2]).max() < 0.05 and np.abs(er[:, 2]).max() < 0.05
+    assert abs(el[:, 1].mean() - er[:, 1].mean()) < 0.001
+    # The check can fail: a 1 cm pull toward the side the brick came from is caught.
+    biased = pose(left).copy()
+    biased[:, 1] += 0.01
+    assert not _same_distribution(biased, pose(right), names)[0]
+
+
+def test_same_seed_same_demo_and_it_succeeds():
+    env = lcdp.envs.make("grasp-return", cameras=False)
+    expert = GraspReturnExpert(env.scene)
+    a = run_episode(env, expert, seed=11, mode="right")
+    b = run_episode(env, expert, seed=11, mode="right")
+    assert a.task_success and a.outcome["clipped_actions"] == 0
+    for key in a.frames:
+        np.testing.assert_array_equal(a.frames[key], b.frames[key])
+    assert a.initial_condition == b.initial_condition
+    c = run_episode(env, expert, seed=12, mode="right", max_steps=5)
+    assert not np.array_equal(c.frames["state"][0], a.frames["state"][0])
+    # The memory gaps (SPEC §3): the neutral rest, and the gap until the first side-dependent action.
+    G = memory_gap(*env.scene.robot_and_command(a.frames))
+    info = env.scene.episode_info(a.frames)
+    assert 8 < G < info["memory_gap_side"] < 48
+    assert info["contact_offset"] < 0.005
+    # The action layout: 13 wide, rotations orthonormal.
+    R = a.frames["action"][:, 3:12].reshape(-1, 3, 3).astype(float)
+    np.testing.assert_allclose(R @ R.transpose(0, 2, 1), np.broadcast_to(np.eye(3), R.shape), atol=1e-5)
+
+
+def test_neutral_posture_and_images_are_the_same_for_both_modes():
+    env = lcdp.envs.make("grasp-return", cameras=False)
+    expert = GraspReturnExpert(env.scene)
+    plant = env.scene.plant
+    states, joints = {}, {}
+    for mode in ("left", "right"):
+        obs = _run_until(env, expert, 4, mode, "wait", extra_frames=6)
+        context = plant.GetMyContextFromRoot(env.context)
+        states[mode] = (plant.GetPositions(context).copy(), plant.GetVelocities(context).copy())
+        joints[mode] = obs["state"][9:17].copy()
+    np.testing.assert_allclose(joints["left"], joints["right"], atol=1e-5)
+    np.testing.assert_allclose(joints["left"][:7], env.scene.q_neutral, atol=1e-4)
+
+    cam = lcdp.envs.make("grasp-return", cameras=True)
+    cam.reset(seed=0, mode="left")
+    cplant = cam.scene.plant
+    cctx = cplant.GetMyMutableContextFromRoot(cam.context)
+    brick = cam.scene.brick_body
+    images = {}
+    for mode in ("left", "right"):
+        q, v = states[mode]
+        cplant.SetPositions(cctx, q)
+        cplant.SetVelocities(cctx, v)
+        # The same brick pose at the center in both (each mode's own is a random draw).
+        cplant.SetFreeBodyPose(cctx, brick, brick_pose_from_state(np.r_[[0.55, 0.01, 0.025], 1, 0, 0, 0, 1, 0]))
+        images[mode] = cam.observe()
+    for name in ("overhead_image", "wrist_image"):
+        diff = np.abs(images["left"][name].astype(int) - images["right"][name].astype(int))
+        assert diff.max() <= 2, (name, diff.max())
+    # ... while a pose 10 cm off neutral is visible in both cameras (the check can fail).
+    q, v = states["left"]
+    q_off = q.copy()
+    q_off[0] += 0.25
+    cplant.SetPositions(cctx, q_off)
+    off = cam.observe()
+    for name in ("overhead_image", "wrist_image"):
+        assert np.abs(off[name].astype(int) - images["left"][name].astype(int)).max() > 50, name
