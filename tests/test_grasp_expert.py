@@ -33,14 +33,26 @@ def _run_until(env, expert, seed, mode, stage, extra_frames=0):
     return obs
 
 
-def _center_poses(args):
-    seeds, mode = args
+def _run_until_segment(env, expert, seed, mode, segment):
+    """Roll the expert out until its first step of the named segment; returns the obs there."""
+    obs, _ = env.reset(seed=seed, mode=mode)
+    expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
+    while True:
+        action = expert.act(obs)
+        if expert.segment is not None and expert.segment.name == segment:
+            return obs
+        obs, info = env.step(action)
+        assert not info["done"], info
+
+
+def _center_poses(jobs):
     env = lcdp.envs.make("grasp-return", cameras=False)
     expert = GraspReturnExpert(env.scene)
     out = []
-    for seed in seeds:
-        obs = _run_until(env, expert, seed, mode, "neutral")
-        assert env.monitor.has("center")
+    for seed, mode in jobs:
+        # The brick has been let go at the center (the release ramp is over; it rests there).
+        obs = _run_until_segment(env, expert, seed, mode, "retreat_a")
+        assert env.monitor.has("center") and not env.scene.places(obs)["held"]
         X = brick_pose_from_state(obs["state"])
         yaw = np.arctan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0])
         tx, ty, tyaw = expert.center_target
@@ -52,7 +64,9 @@ def _wrap_half(a):
     return (np.asarray(a) + np.pi / 2) % np.pi - np.pi / 2
 
 
-def _same_distribution(a, b, names, fraction=0.3):
+def _same_distribution(a, b, names, fraction=0.6):
+    """KS p >= 0.01 and means within `fraction` of the spread (0.6 is 3 standard errors of the
+    difference of two means of 50: a false alarm rate near 0.3%)."""
     for k, name in enumerate(names):
         ks = stats.ks_2samp(a[:, k], b[:, k])
         spread = np.sqrt(0.5 * (a[:, k].var() + b[:, k].var()))
@@ -62,13 +76,19 @@ def _same_distribution(a, b, names, fraction=0.3):
 
 
 def test_brick_pose_at_center_is_distributed_the_same_for_both_sides():
-    """50 demos per side (independent seeds), run until the arm leaves for neutral."""
+    """50 demos per side (independent seeds), run until the brick has been let go at the center.
+
+    The pose itself is dominated by the random target (same distribution by construction); the
+    placement error against that target is where a side bias would show, so it is compared too."""
     ctx = mp.get_context("spawn")
     left_seeds, right_seeds = list(range(N_PER_SIDE)), list(range(1000, 1000 + N_PER_SIDE))
-    jobs = [(left_seeds[::2], "left"), (right_seeds[::2], "right"), (left_seeds[1::2], "left"), (right_seeds[1::2], "right")]
+    jobs = [(s, "left") for s in left_seeds] + [(s, "right") for s in right_seeds]
     with ProcessPoolExecutor(2, mp_context=ctx) as pool:
-        parts = list(pool.map(_center_poses, jobs))
-    left, right = np.vstack([parts[0], parts[2]]), np.vstack([parts[1], parts[3]])
+        parts = list(pool.map(_center_poses, [jobs[0::2], jobs[1::2]]))
+    poses = np.empty((len(jobs), 7))
+    poses[0::2], poses[1::2] = parts
+    modes = np.array([m for _, m in jobs])
+    left, right = poses[modes == "left"], poses[modes == "right"]
     for side in (left, right):
         side[:, 3] = _wrap_half(side[:, 3])
     names = ["x", "y", "yaw"]
@@ -80,11 +100,20 @@ def test_brick_pose_at_center_is_distributed_the_same_for_both_sides():
     el, er = err(left), err(right)
     assert np.abs(el[:, :2]).max() < 0.004 and np.abs(er[:, :2]).max() < 0.004
     assert np.abs(el[:, 2]).max() < 0.05 and np.abs(er[:, 2]).max() < 0.05
-    assert abs(el[:, 1].mean() - er[:, 1].mean()) < 0.001
-    # The check can fail: a 1 cm pull toward the side the brick came from is caught.
+    # Mean placement errors of the two sides within 0.5 mm / 0.01 rad (a tenth of an overhead pixel;
+    # the errors themselves are ~0.1 mm, so a statistical test would flag invisible micrometres).
+    def same_error(a, b):
+        return bool(np.all(np.abs(a.mean(0) - b.mean(0)) < [0.0005, 0.0005, 0.01]))
+
+    assert same_error(el, er), (el.mean(0), er.mean(0))
+    # The checks can fail: a 2 cm pull toward the side the brick came from shows in the pose,
+    # a 1 mm one in the placement error.
     biased = pose(left).copy()
-    biased[:, 1] += 0.01
+    biased[:, 1] += 0.02
     assert not _same_distribution(biased, pose(right), names)[0]
+    biased = el.copy()
+    biased[:, 1] += 0.001
+    assert not same_error(biased, er)
 
 
 def test_same_seed_same_demo_and_it_succeeds():

@@ -177,7 +177,7 @@ task:
   name: grasp-return
   modes: [left, right]
   control_rate: 10.0              # Hz, policy rate
-  # 60 s: the scripted expert needs about 30 s (two pick-and-places, the trip
+  # 60 s: the scripted expert needs 13-16 s (two pick-and-places, the trip
   # to neutral and the wait there); the rest is slack for policies.
   time_limit: 60.0
   object_model: brick
