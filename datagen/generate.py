@@ -50,6 +50,8 @@ def run_expert_episode(seed: int, mode: str) -> Episode:
     episode = run_episode(env, expert, seed=seed, mode=mode, controller_rng=np.random.default_rng([seed, 1]))
     if episode.task_success:
         episode.info["memory_gap"] = memory_gap(*env.scene.robot_and_command(episode.frames))
+        if hasattr(env.scene, "episode_info"):  # e.g. grasp-return: finger contact offset, side gap
+            episode.info.update(env.scene.episode_info(episode.frames))
     return episode
 
 
@@ -76,6 +78,7 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
     successes: Counter = Counter()
     failures: list[dict] = []
     gaps: list[int] = []
+    contact_offsets: list[float] = []
     total = sum(need.values())
     bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
     ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
@@ -105,6 +108,8 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
                     successes[mode] += 1
                     need[mode] -= 1
                     gaps.append(episode.info["memory_gap"])
+                    if "contact_offset" in episode.info:
+                        contact_offsets.append(_offset_mm(episode.info["contact_offset"]))
                     writer.add_episode(
                         dataset_keys(episode), mode=mode, seed=episode.seed, source="scripted",
                         task_success=True, manipulation_completion=episode.outcome["manipulation_completion"],
@@ -136,8 +141,17 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
         "frames": ds.n_frames,
         "bytes_on_disk": ds.nbytes_on_disk(),
         "memory_gap": summarize(gaps) if gaps else None,
+        "contact_offset_mm": ({"mean": float(np.mean(contact_offsets)), "median": float(np.median(contact_offsets)),
+                               "n": len(contact_offsets)} if contact_offsets else None),
         "seconds": round(time.time() - started, 1),
     }
+
+
+def _offset_mm(offset) -> float:
+    """A recorded finger-contact offset (a number in m, or a dict holding its norm) in millimetres."""
+    if isinstance(offset, dict):
+        offset = offset.get("norm", offset.get("lateral"))
+    return 1000.0 * float(offset)
 
 
 def print_summary(summary: dict) -> None:
@@ -153,4 +167,7 @@ def print_summary(summary: dict) -> None:
     if summary["memory_gap"]:
         g = summary["memory_gap"]
         print(f"  memory gap G (frames): min {g['min']}, mean {g['mean']:.1f}, max {g['max']} over {g['n']} demos")
+    if summary.get("contact_offset_mm"):
+        c = summary["contact_offset_mm"]
+        print(f"  finger contact offset from the brick center: mean {c['mean']:.2f} mm, median {c['median']:.2f} mm")
     print(json.dumps(summary))

@@ -235,3 +235,37 @@ class GraspReturnExpert:
         self.frame += 1
         X, w = self.command
         return pose_to_vector(X, w)
+
+
+def run_until_segment(env, expert, seed, mode, segment):
+    """Roll the expert out until its first step of the named segment; returns the obs there."""
+    obs, _ = env.reset(seed=seed, mode=mode)
+    expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
+    while True:
+        action = expert.act(obs)
+        if expert.segment is not None and expert.segment.name == segment:
+            return obs
+        obs, info = env.step(action)
+        if info["done"]:
+            raise RuntimeError(f"seed {seed} ({mode}): the episode ended before segment {segment!r}")
+
+
+def release_poses(jobs) -> np.ndarray:
+    """For (seed, mode) jobs: the brick's pose once the expert has let it go at the center, and the
+    center target it aimed for (x, y, z, yaw, target x, y, yaw per row). A module-level function so
+    a process pool can run it (the side-independence check of the center pose)."""
+    import lcdp.envs
+
+    env = lcdp.envs.make("grasp-return", cameras=False)
+    expert = GraspReturnExpert(env.scene)
+    out = []
+    for seed, mode in jobs:
+        # The brick has been let go at the center (the release ramp is over; it rests there).
+        obs = run_until_segment(env, expert, seed, mode, "retreat_a")
+        if not env.monitor.has("center") or env.scene.places(obs)["held"]:
+            raise RuntimeError(f"seed {seed} ({mode}): the brick was not released at the center")
+        X = brick_pose_from_state(obs["state"])
+        yaw = np.arctan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0])
+        tx, ty, tyaw = expert.center_target
+        out.append([*X.translation(), yaw, tx, ty, tyaw])
+    return np.array(out)

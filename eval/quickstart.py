@@ -31,7 +31,10 @@ def measured_gap(path: Path) -> int:
     from lcdp.datagen.dataset import Dataset
 
     ds = Dataset(path)
-    gaps = [ds.episode_meta(i).info.get("memory_gap") for i in range(ds.n_episodes)]
+    # grasp-return records the gap up to the first side-dependent action (the carry back to a mat);
+    # leaving neutral there is the side-independent grasp at the center.
+    infos = [ds.episode_meta(i).info for i in range(ds.n_episodes)]
+    gaps = [info.get("memory_gap_side", info.get("memory_gap")) for info in infos]
     gaps = [g for g in gaps if g is not None]
     if not gaps:
         raise ValueError(f"{path} records no memory gap")

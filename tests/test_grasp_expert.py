@@ -13,6 +13,7 @@ import lcdp.envs  # noqa: E402
 from lcdp.datagen.grasp_expert import GraspReturnExpert  # noqa: E402
 from lcdp.datagen.memory_gap import memory_gap  # noqa: E402
 from lcdp.datagen.rollout import run_episode  # noqa: E402
+from lcdp.datagen.grasp_expert import release_poses  # noqa: E402
 from lcdp.envs.grasping import brick_pose_from_state  # noqa: E402
 
 N_PER_SIDE = 50
@@ -31,33 +32,6 @@ def _run_until(env, expert, seed, mode, stage, extra_frames=0):
             left -= 1
         assert not info["done"], info
     return obs
-
-
-def _run_until_segment(env, expert, seed, mode, segment):
-    """Roll the expert out until its first step of the named segment; returns the obs there."""
-    obs, _ = env.reset(seed=seed, mode=mode)
-    expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
-    while True:
-        action = expert.act(obs)
-        if expert.segment is not None and expert.segment.name == segment:
-            return obs
-        obs, info = env.step(action)
-        assert not info["done"], info
-
-
-def _center_poses(jobs):
-    env = lcdp.envs.make("grasp-return", cameras=False)
-    expert = GraspReturnExpert(env.scene)
-    out = []
-    for seed, mode in jobs:
-        # The brick has been let go at the center (the release ramp is over; it rests there).
-        obs = _run_until_segment(env, expert, seed, mode, "retreat_a")
-        assert env.monitor.has("center") and not env.scene.places(obs)["held"]
-        X = brick_pose_from_state(obs["state"])
-        yaw = np.arctan2(X.rotation().matrix()[1, 0], X.rotation().matrix()[0, 0])
-        tx, ty, tyaw = expert.center_target
-        out.append([*X.translation(), yaw, tx, ty, tyaw])
-    return np.array(out)
 
 
 def _wrap_half(a):
@@ -84,7 +58,7 @@ def test_brick_pose_at_center_is_distributed_the_same_for_both_sides():
     left_seeds, right_seeds = list(range(N_PER_SIDE)), list(range(1000, 1000 + N_PER_SIDE))
     jobs = [(s, "left") for s in left_seeds] + [(s, "right") for s in right_seeds]
     with ProcessPoolExecutor(2, mp_context=ctx) as pool:
-        parts = list(pool.map(_center_poses, [jobs[0::2], jobs[1::2]]))
+        parts = list(pool.map(release_poses, [jobs[0::2], jobs[1::2]]))
     poses = np.empty((len(jobs), 7))
     poses[0::2], poses[1::2] = parts
     modes = np.array([m for _, m in jobs])
