@@ -94,7 +94,8 @@ def make_policy_factory(spec: PolicySpec, task: str):
         from lcdp.eval.expert_system import ExpertPolicySystem
 
         def expert_factory(scene):
-            return ExpertPolicySystem(make_expert(task, scene), state_dim=scene.spec.dims["state"],
+            return ExpertPolicySystem(lambda: make_expert(task, scene), state_dim=scene.spec.dims["state"],
+                                      proprio_dim=scene.spec.dims["proprio"],
                                       action_dim=scene.spec.dims["action"], period=scene.control_period)
 
         return expert_factory

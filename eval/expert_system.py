@@ -1,41 +1,40 @@
 """The scripted experts behind the policy-system interface (`--policy expert`).
 
-Same ports as `DiffusionPolicySystem` where the expert needs them (it reads the privileged
-`state`), an `action` output, and an update at the policy rate; the expert object itself (a phase
-machine) lives in the context as abstract state, so each context carries its own expert.
+Same shape as `DiffusionPolicySystem` where the expert needs it (it reads the privileged `state` and `proprio`),
+an `action` output held in discrete state, and an update at the policy rate. Unlike the diffusion
+policy system, the expert's phase machine is a Python object held by the system (one simulation
+context per system, which is how the evaluator and deploy use it): the experts hold Drake handles
+that cannot be copied into a context's abstract state.
 """
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
-from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 
 class ExpertPolicySystem(LeafSystem):
-    def __init__(self, expert, *, state_dim: int, action_dim: int, period: float):
+    def __init__(self, make_expert, *, state_dim: int, proprio_dim: int, action_dim: int, period: float):
+        """`make_expert()` returns a fresh expert (`reset(ic, rng)`, `act(obs)`) for each trial."""
         super().__init__()
-        self._expert_prototype = expert
-        self._action_dim = action_dim
-        self.DeclareVectorInputPort("state", state_dim)
-        self._expert_index = self.DeclareAbstractState(AbstractValue.Make(copy.deepcopy(expert)))
+        self._make_expert = make_expert
+        self.expert = make_expert()
+        self._state = self.DeclareVectorInputPort("state", state_dim)
+        self._proprio = self.DeclareVectorInputPort("proprio", proprio_dim)
         self._action_index = self.DeclareDiscreteState(action_dim)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         # A state output port is computed without calling back into Python at every plant step.
         self.DeclareStateOutputPort("action", self._action_index)
 
     def reset_trial(self, context, *, seed: int, initial_condition, initial_action) -> None:
-        expert = copy.deepcopy(self._expert_prototype)
-        expert.reset(initial_condition, np.random.default_rng([seed, 1]))
-        context.get_mutable_abstract_state(self._expert_index).set_value(expert)
+        self.expert = self._make_expert()
+        self.expert.reset(initial_condition, np.random.default_rng([seed, 1]))
         context.get_mutable_discrete_state(self._action_index).SetFromVector(initial_action)
 
     def invalid_actions(self, context) -> int:
         return 0
 
-    def _update(self, context, state) -> None:
-        expert = state.get_mutable_abstract_state(self._expert_index).get_mutable_value()
-        action = expert.act({"state": np.asarray(self.get_input_port(0).Eval(context))})
-        state.get_mutable_discrete_state(self._action_index).SetFromVector(np.asarray(action, dtype=float))
+    def _update(self, context, discrete_state) -> None:
+        obs = {"state": np.asarray(self._state.Eval(context)), "proprio": np.asarray(self._proprio.Eval(context))}
+        action = self.expert.act(obs)
+        discrete_state.get_mutable_vector(self._action_index).SetFromVector(np.asarray(action, dtype=float))

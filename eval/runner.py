@@ -66,6 +66,7 @@ class ClosedLoop:
         ic = scene.sample_initial_condition(np.random.default_rng(trial.seed), trial.mode)
         monitor = scene.new_monitor(trial.mode)
         frames: list[np.ndarray] = []
+        lowdim: dict[str, list] = {"proprio": [], "state": [], "action": []}
         reason = None
         steps = 0
         try:
@@ -82,12 +83,15 @@ class ClosedLoop:
             while steps < limit:
                 obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
                 scene.update_monitor(monitor, self.context.get_time(), obs)
+                for name in self._names:
+                    lowdim[name].append(obs[name])
                 if record_frames:
                     frames.append(np.concatenate([rgb(self._scene_output(n)) for n in self.images], axis=1))
                 if monitor.done:
                     break
                 steps += 1
                 self.simulator.AdvanceTo(steps * scene.control_period)
+                lowdim["action"].append(np.array(self.policy.GetOutputPort("action").Eval(policy_context)))
                 if self.policy.invalid_actions(policy_context):
                     reason = "invalid_action"
                     break
@@ -125,8 +129,11 @@ class ClosedLoop:
         if error:
             record["error"] = error
             record["traceback"] = tb
-        if hasattr(scene, "trial_extras"):
-            record.update(scene.trial_extras(monitor))
+        if hasattr(scene, "episode_info") and lowdim["action"] and record["manipulation_completion"]:
+            n = len(lowdim["action"])
+            info = scene.episode_info({k: np.stack(v[:n]) for k, v in lowdim.items()})
+            if info.get("contact_offset") is not None:  # where the fingers first touched the brick (m)
+                record["contact_offset_mm"] = round(1000.0 * info["contact_offset"], 3)
         if record_frames:
             record["_frames"] = frames
         return record
