@@ -141,3 +141,11 @@ def test_wilson_reference_values_and_contextual_success():
     assert m["contextual_success"]["ci95"] == [round(v, 4) for v in wilson_interval(30, 40)]
     none = metrics([{"task_success": False, "manipulation_completion": False}] * 5, memory_task=True)
     assert none["contextual_success"]["rate"] is None
+
+
+def test_expert_through_the_evaluator_succeeds(tmp_path):
+    """The scripted expert behind the policy-system interface: a known-good controller end to end."""
+    lcdp("eval", "push-return", "--policy", "expert", "--trials", "2", "--out", str(tmp_path), "--quiet")
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["metrics"]["task_success"]["k"] == 2
+    assert summary["per_mode"]["left"]["task_success"]["k"] == summary["per_mode"]["right"]["task_success"]["k"] == 1
