@@ -128,3 +128,21 @@ def test_rotation_actions_leave_as_proper_rotations():
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     q *= np.sign(np.linalg.det(q))
     np.testing.assert_allclose(nearest_rotation(q + 1e-3 * rng.normal(size=(3, 3))), q, atol=3e-3)
+
+
+def test_verify_keeps_the_chunk_whose_past_matches_what_was_executed():
+    policy = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=4), task_meta()).eval()
+    system = DiffusionPolicySystem(policy, verify=4)
+    context = system.CreateDefaultContext()
+    count = 6  # frames seen; actions executed at times 0..4
+    executed = np.zeros((RING_CAPACITY, 2))
+    executed[:5] = np.arange(10).reshape(5, 2) * 0.1
+    context.get_mutable_discrete_state(system._executed).SetFromVector(executed.reshape(-1))
+    start = system.chunk_start
+    chunks = torch.zeros(4, policy.chunk_length(4), 2)
+    for j, offset in enumerate([0.3, 0.0, 0.2, 0.1]):  # sample 1 reproduces the executed past exactly
+        chunks[j, start - 3 : start] = torch.from_numpy(executed[2:5]).float() + offset
+        chunks[j, start:] = j
+    policy.predict_from_embeddings = lambda window, **kw: chunks[: window.shape[0]]
+    chosen = system._sample(torch.zeros(4, policy.frame_dim), context, seed=0, replan=1, count=count)
+    assert np.all(chosen[start:] == 1)
