@@ -62,7 +62,7 @@ from pydrake.systems.primitives import MatrixGain
 
 from lcdp.envs.monitor import MemoryTaskMonitor
 from lcdp.envs.scene import Scenario, add_cameras, add_plant, box_footprints, load_scenario, make_parser
-from lcdp.envs.task_spec import TaskSpec
+from lcdp.envs.spec import TaskSpec
 from lcdp.models import MODELS_DIR
 
 ACTION_DIM = 13
