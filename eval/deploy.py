@@ -1,0 +1,321 @@
+"""`lcdp deploy grasp-return --ckpt PATH`: run a policy against Drake's LCM hardware drivers.
+
+The policy system is built by the same factory `lcdp eval` uses (`make_policy_factory`), so a
+checkpoint runs here in the very `DiffusionPolicySystem` it was evaluated in; only what sits around
+it differs: LCM status receivers and camera decoders instead of the simulated scene, and the
+scene's differential IK followed by a safety filter and Drake's command senders instead of the
+plant's controllers (diagram: `lcdp.eval.hardware.deploy_diagram`).
+
+Startup waits (`--startup-timeout`) for IIWA_STATUS, SCHUNK_WSG_STATUS and every stream the policy
+reads, then starts every command from the measured robot. The run ends at `--duration`, on Ctrl-C
+or SIGTERM (the arm keeps its last command), and prints one JSON line with its figures. If a
+status stream goes silent for longer than `--status-timeout`, the safety filter holds the last
+measured position, says so on stderr, and the run ends with exit code 3.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import statistics
+import sys
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from lcdp.eval.hardware import channels as ch
+
+ARM_TASKS = ("grasp-return",)
+EXIT_HOLD = 3
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("task", help="grasp-return (the iiwa + Schunk WSG task)")
+    parser.add_argument("--ckpt", metavar="PATH", help="checkpoint directory (or a run directory: its latest)")
+    parser.add_argument("--policy", choices=("checkpoint", "expert"), default=None,
+                        help="`expert`: the scripted expert (needs the brick pose on "
+                             f"{ch.BRICK_STATE}, which only `lcdp sim-robot` publishes)")
+    parser.add_argument("--lcm", default=ch.DEFAULT_LCM_URL, metavar="URL",
+                        help=f"LCM URL of the robot's drivers (default {ch.DEFAULT_LCM_URL}: this machine only)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="seconds to run (default: the task's time limit)")
+    parser.add_argument("--seed", type=int, default=0, help="noise seed of the policy's sampler")
+    parser.add_argument("--context", type=int, default=None, help="context length to run at (default: trained)")
+    parser.add_argument("--n-action-steps", type=int, default=None)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    parser.add_argument("--status-timeout", type=float, default=0.5, metavar="S",
+                        help="hold position when IIWA_STATUS or SCHUNK_WSG_STATUS is silent this long")
+    parser.add_argument("--camera-timeout", type=float, default=1.0, metavar="S",
+                        help="hold position when a camera stream an image policy reads is silent this long")
+    parser.add_argument("--startup-timeout", type=float, default=10.0, metavar="S",
+                        help="give up when the robot's first status has not arrived after this long")
+    parser.add_argument("--command-rate", type=float, default=200.0, metavar="HZ",
+                        help="IIWA_COMMAND rate (default 200, the iiwa driver's status rate)")
+    parser.add_argument("--realtime-rate", type=float, default=1.0, help=argparse_suppress())
+
+
+def argparse_suppress():
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+def _log(line: str) -> None:
+    print(f"lcdp deploy: {line}", file=sys.stderr, flush=True)
+
+
+def check_checkpoint_for_arm(ckpt: str, task: str) -> dict:
+    """Refuse, with a clear message, a checkpoint that is not an arm (grasp-return) policy."""
+    from lcdp.policy.checkpoint import read_checkpoint_config
+
+    directory, meta = read_checkpoint_config(Path(ckpt))
+    ck_task = (meta.get("task") or {}).get("task")
+    dims = (meta.get("task") or {}).get("dims") or {}
+    if ck_task != task or int(dims.get("action", 0) or 0) != 13 or int(dims.get("proprio", 0) or 0) != 13:
+        raise ValueError(
+            f"checkpoint {directory} is a {ck_task!r} policy (action dim {dims.get('action')}, proprio dim "
+            f"{dims.get('proprio')}); `lcdp deploy {task}` drives an iiwa arm + Schunk WSG with 13-D "
+            f"end-effector actions and needs a {task} checkpoint. Pushing policies have no hardware "
+            f"counterpart here: refused")
+    return meta
+
+
+class CommandLatency:
+    """Round trip of IIWA_COMMAND -> robot -> IIWA_STATUS: the time from sending a joint command
+    until a status whose `joint_position_commanded` equals it arrives."""
+
+    def __init__(self, lcm, keep: int = 400):
+        from drake import lcmt_iiwa_status
+
+        self._decode = lcmt_iiwa_status.decode
+        self.sent: OrderedDict = OrderedDict()
+        self.keep = keep
+        self.samples: list[float] = []
+        lcm.Subscribe(ch.IIWA_STATUS, self._on_status)
+
+    @staticmethod
+    def key(q) -> bytes:
+        return np.round(np.asarray(q, float), 9).tobytes()
+
+    def on_command(self, q, wall: float) -> None:
+        k = self.key(q)
+        if k not in self.sent:
+            self.sent[k] = wall
+            while len(self.sent) > self.keep:
+                self.sent.popitem(last=False)
+
+    def _on_status(self, data: bytes) -> None:
+        k = self.key(self._decode(data).joint_position_commanded)
+        t = self.sent.pop(k, None)
+        if t is not None:
+            self.samples.append(time.monotonic() - t)
+
+    def summary(self) -> dict:
+        s = sorted(self.samples)
+        if not s:
+            return {"n": 0}
+        return {"n": len(s), "median_ms": round(1e3 * statistics.median(s), 2),
+                "p95_ms": round(1e3 * s[int(0.95 * (len(s) - 1))], 2), "max_ms": round(1e3 * s[-1], 2)}
+
+
+class Timed:
+    """Wraps a policy method to record its wall time (diagnostics only)."""
+
+    def __init__(self, fn):
+        self.fn, self.samples = fn, []
+
+    def __call__(self, *args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.samples.append(time.perf_counter() - t)
+
+    def summary(self) -> dict:
+        s = self.samples
+        if not s:
+            return {"n": 0}
+        return {"n": len(s), "mean_ms": round(1e3 * sum(s) / len(s), 2), "max_ms": round(1e3 * max(s), 2)}
+
+
+def make_policy_system(args, scene):
+    """(policy system, a description) from the same factory `lcdp eval` uses."""
+    from lcdp.eval.evaluate import PolicySpec, make_policy_factory
+
+    if args.policy == "expert":
+        from lcdp.datagen.generate import make_expert
+        from lcdp.eval.hardware.expert import ArmExpertPolicySystem
+
+        # ExpertPolicySystem deep-copies the expert, and with it the scene it refers to, whose
+        # pydrake handles cannot be copied; the scene is read-only task constants, so copies share it.
+        scene.__deepcopy__ = lambda memo: scene
+        dims = scene.spec.dims
+        system = ArmExpertPolicySystem(make_expert(args.task, scene), state_dim=dims["state"],
+                                       action_dim=dims["action"], proprio_dim=dims["proprio"],
+                                       period=scene.control_period)
+        return system, PolicySpec("expert")
+    else:
+        check_checkpoint_for_arm(args.ckpt, args.task)
+        spec = PolicySpec("checkpoint", ckpt=args.ckpt, device=args.device, context=args.context,
+                          n_action_steps=args.n_action_steps)
+    return make_policy_factory(spec, args.task)(scene), spec
+
+
+def expert_initial_condition(scene, brick: np.ndarray, q0: np.ndarray, width0: float):
+    """The expert's episode start, from the first brick pose on LCDP_BRICK_STATE and the measured robot."""
+    import shapely
+
+    from lcdp.envs.grasping import GraspInitialCondition, brick_pose_from_state
+
+    X = brick_pose_from_state(np.concatenate([brick, q0, [width0]]))
+    xy = X.translation()[:2]
+    mode = next((m for m, mat in scene.mats.items() if mat.contains(shapely.Point(*xy))), None)
+    if mode is None:
+        raise ValueError(f"the brick at ({xy[0]:.3f}, {xy[1]:.3f}) is on no mat; the expert starts from a mat")
+    R = X.rotation().matrix()
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+    return GraspInitialCondition(mode, (float(xy[0]), float(xy[1])), yaw, tuple(float(v) for v in q0), float(width0))
+
+
+def run(args) -> int:
+    if args.task not in ARM_TASKS:
+        raise ValueError(f"`lcdp deploy` drives an iiwa arm + Schunk WSG; task {args.task!r} is a planar "
+                         f"pusher scene with no hardware counterpart (deployable: {', '.join(ARM_TASKS)})")
+    if args.policy is None:
+        args.policy = "checkpoint" if args.ckpt else None
+    if args.policy is None:
+        raise ValueError("give --ckpt PATH (a grasp-return checkpoint) or --policy expert")
+    if args.policy == "checkpoint" and not args.ckpt:
+        raise ValueError("--policy checkpoint needs --ckpt PATH")
+    if args.policy == "expert" and args.ckpt:
+        raise ValueError("--policy expert takes no --ckpt")
+    for name in ("status_timeout", "camera_timeout", "startup_timeout", "command_rate", "realtime_rate"):
+        if getattr(args, name) <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive")
+    if args.policy == "checkpoint":
+        check_checkpoint_for_arm(args.ckpt, args.task)  # before anything slow
+
+    import torch
+    from pydrake.systems.analysis import Simulator
+
+    import lcdp.envs
+    from lcdp.eval.hardware.deploy_diagram import (
+        DeployOptions, build_deploy_diagram, decode_brick, decode_initial, hold_messages)
+    from lcdp.eval.hardware.lcm_url import open_lcm
+
+    torch.set_num_threads(max(1, args.threads))
+    lcm = open_lcm(args.lcm)
+    scene = lcdp.envs.make_scene(args.task, cameras=False)  # task constants and expert geometry only
+    system, spec = make_policy_system(args, scene)
+    if "state" in [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]:
+        _log(f"this policy reads the privileged state: the brick pose comes from {ch.BRICK_STATE}, "
+             f"which only `lcdp sim-robot` publishes (a real cell has no such feed)")
+    options = DeployOptions(command_period=1.0 / args.command_rate, status_timeout=args.status_timeout,
+                            camera_timeout=args.camera_timeout)
+    deploy = build_deploy_diagram(system, scene.params, lcm, options)
+    duration = float(args.duration if args.duration is not None else scene.spec.time_limit)
+    period = scene.control_period
+
+    _log(f"{spec.name} on {args.lcm}: waiting up to {args.startup_timeout:g} s for "
+         + ", ".join(deploy.required))
+    missing = deploy.watch.wait_for(deploy.required, args.startup_timeout)
+    if missing:
+        raise ValueError(
+            f"no message on {', '.join(missing)} within {args.startup_timeout:g} s on LCM URL {args.lcm!r}: is the "
+            f"robot's driver (or `lcdp sim-robot {args.task} --lcm {args.lcm}`) running on the same URL? "
+            f"Nothing was commanded.")
+    q0, width0 = decode_initial(deploy.watch)
+
+    latency = CommandLatency(lcm)
+    simulator = Simulator(deploy.diagram)
+    root = simulator.get_mutable_context()
+    contexts = deploy.contexts(root)
+    from lcdp.envs.grasping import EndEffectorController
+
+    contexts["controller"].SetDiscreteState(EndEffectorController.initial_state(q0, width0))
+    initial_action = deploy.proprio.proprio(q0, width0)
+    ic = None
+    if args.policy == "expert":
+        ic = expert_initial_condition(scene, decode_brick(deploy.watch), q0, width0)
+        _log(f"expert: brick on the {ic.mode} mat at ({ic.brick_xy[0]:.3f}, {ic.brick_xy[1]:.3f})")
+    deploy.policy.reset_trial(contexts["policy"], seed=args.seed, initial_condition=ic,
+                              initial_action=initial_action)
+    timers = {}
+    inner = getattr(deploy.policy, "policy", None)
+    if inner is not None and hasattr(inner, "predict_from_embeddings"):
+        for name in ("encode_frame", "predict_from_embeddings"):
+            timers[name] = Timed(getattr(inner, name))
+            setattr(inner, name, timers[name])
+    safety = deploy.safety
+
+    stop = {"signal": None}
+
+    def on_signal(signum, frame):
+        if stop["signal"] is not None:
+            raise KeyboardInterrupt
+        stop["signal"] = signal.Signals(signum).name
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    simulator.set_target_realtime_rate(args.realtime_rate)
+    safety.initialize(contexts["safety"], q0, width0)
+    simulator.Initialize()
+    deploy.watch.reset_rates()
+    _log(f"started from the measured robot (arm q = {np.array2string(q0, precision=3)}, gripper {width0:.3f} m); "
+         f"running {duration:g} s, Ctrl-C stops")
+    started = time.monotonic()
+    behind_max = 0.0
+    steps = 0
+    ended = "duration"
+    last_q = None
+    limit = int(round(duration / period))
+    sub_steps = max(1, int(round(period / options.command_period)))
+    while steps < limit:
+        if stop["signal"] is not None:
+            ended = f"stopped ({stop['signal']})"
+            break
+        steps += 1
+        # Advance one command period at a time so that every command sent is known to the latency probe.
+        for j in range(1, sub_steps + 1):
+            simulator.AdvanceTo(((steps - 1) + j / sub_steps) * period)
+            q_cmd = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
+            if last_q is None or np.any(q_cmd != last_q):
+                latency.on_command(q_cmd, time.monotonic())
+                last_q = q_cmd
+        behind_max = max(behind_max, (time.monotonic() - started) - root.get_time() / args.realtime_rate)
+    wall = time.monotonic() - started
+    # Leave the arm where it was last told to be (or, after a HOLD, where it was last measured).
+    q_last = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
+    w_last = float(safety.GetOutputPort("wsg_position_command").Eval(contexts["safety"])[0])
+    iiwa_msg, wsg_msg = hold_messages(q_last, w_last, int(root.get_time() * 1e6))
+    lcm.Publish(ch.IIWA_COMMAND, iiwa_msg)
+    lcm.Publish(ch.WSG_COMMAND, wsg_msg)
+    if ended.startswith("stopped"):
+        _log(f"{ended}: the arm holds its last command")
+    holding = safety.holding(contexts["safety"])
+    stats = deploy.watch.stats
+    record = {
+        "task": args.task,
+        "policy": spec.name,
+        "ended": "hold" if holding else ended,
+        "hold": holding,
+        "hold_reason": safety.hold_reason,
+        "sim_time": round(root.get_time(), 3),
+        "wall_time": round(wall, 3),
+        "policy_steps": steps,
+        "policy_rate_hz": round(steps / wall, 2) if wall > 0 else None,
+        "behind_real_time_max_s": round(max(0.0, behind_max), 4),
+        "receive_rate_hz": {c: None if s.rate() is None else round(s.rate(), 1) for c, s in stats.items()},
+        "receive_max_gap_s": {c: round(s.gaps_max, 4) for c, s in stats.items()},
+        "command_round_trip": latency.summary(),
+        "policy_compute": {name: t.summary() for name, t in timers.items()},
+        "safety": safety.info(contexts["safety"]),
+        "invalid_actions": deploy.policy.invalid_actions(contexts["policy"]),
+        "seed": args.seed,
+    }
+    print(json.dumps(record), flush=True)
+    return EXIT_HOLD if holding else 0

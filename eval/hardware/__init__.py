@@ -1,0 +1,19 @@
+"""The hardware interface of `lcdp deploy` and `lcdp sim-robot` (issue 7, SPEC §7).
+
+Two processes talk LCM, exactly as a policy computer talks to the iiwa and Schunk WSG drivers of a
+real cell (Drake's `drake-iiwa-driver` and `drake-schunk-driver`, or the manipulation course's
+hardware station):
+
+    lcdp deploy (policy computer)                    robot side (hardware, or `lcdp sim-robot`)
+      IiwaCommandSender       ── IIWA_COMMAND ──────▶  iiwa driver (position_only)
+      IiwaStatusReceiver      ◀─ IIWA_STATUS ───────   iiwa driver, 200 Hz
+      SchunkWsgCommandSender  ── SCHUNK_WSG_COMMAND ▶  WSG driver
+      SchunkWsgStatusReceiver ◀─ SCHUNK_WSG_STATUS ─   WSG driver
+      LcmImageArrayToImages   ◀─ DRAKE_RGBD_CAMERA_IMAGES_overhead / _wrist (lcmt_image_array)
+      (expert / state policies, simulation only)
+                              ◀─ LCDP_BRICK_STATE (lcmt_scope: brick position + 2 rotation columns)
+
+Modules: `channels` (names, default URL), `lcm_url` (checking and opening an LCM URL),
+`watch` (arrival times of every channel, for startup waits and the lost-status watchdog),
+`safety` (the joint/gripper command filter), `deploy_diagram`, `sim_diagram`.
+"""

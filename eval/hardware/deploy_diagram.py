@@ -1,0 +1,251 @@
+"""The diagram of `lcdp deploy`: a policy system against Drake's LCM hardware-interface systems.
+
+    LcmInterfaceSystem(DrakeLcm(url))   pumps every subscription below, once per simulator step
+
+    IIWA_STATUS ─▶ LcmSubscriberSystem ─▶ IiwaStatusReceiver ── position_measured ─┬─▶ ArmProprio ─▶ proprio
+    SCHUNK_WSG_STATUS ─▶ LcmSubscriberSystem ─▶ SchunkWsgStatusReceiver ── state ──┤
+    DRAKE_RGBD_CAMERA_IMAGES_<cam> ─▶ LcmSubscriberSystem ─▶ LcmImageArrayToImages ─▶ <cam>_image
+    LCDP_BRICK_STATE ─▶ LcmSubscriberSystem ─▶ PrivilegedState ─▶ state   (expert / state policies;
+                                                                      simulation only)
+    policy system (DiffusionPolicySystem | ExpertPolicySystem) ── action (13) ─▶
+      EndEffectorController (the scene's differential IK, from envs/grasping.py) ──
+        arm_desired_state[:7] (ramped over the period), wsg_position ─▶
+      CommandSafetyFilter (joint limits, step limit, gripper range, lost-status HOLD) ─▶
+        IiwaCommandSender (position_only) ─▶ LcmPublisherSystem IIWA_COMMAND        (200 Hz)
+        SchunkWsgCommandSender            ─▶ LcmPublisherSystem SCHUNK_WSG_COMMAND  (20 Hz)
+
+Proprio is computed here, from measured joint positions by forward kinematics of the arm model
+(the same 7-joint model and grasp frame the scene's diff IK uses) and the measured WSG opening:
+the hardware has no other end-effector measurement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from drake import (
+    lcmt_iiwa_command,
+    lcmt_iiwa_status,
+    lcmt_image_array,
+    lcmt_schunk_wsg_command,
+    lcmt_schunk_wsg_status,
+    lcmt_scope,
+)
+from pydrake.common.value import AbstractValue
+from pydrake.manipulation import (
+    IiwaCommandSender,
+    IiwaControlMode,
+    IiwaStatusReceiver,
+    SchunkWsgCommandSender,
+    SchunkWsgStatusReceiver,
+)
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.primitives import MatrixGain
+from pydrake.systems.sensors import LcmImageArrayToImages
+
+from lcdp.envs.grasping import ArmDiffIk, EndEffectorController, pose_to_vector
+from lcdp.eval.hardware import channels as ch
+from lcdp.eval.hardware.safety import CommandSafetyFilter
+from lcdp.eval.hardware.watch import LcmWatch
+
+
+class ArmProprio(LeafSystem):
+    """Measured joints (7) and WSG state (opening, speed) -> proprio (13): FK of the grasp frame + opening."""
+
+    def __init__(self, ik: ArmDiffIk):
+        super().__init__()
+        self.ik = ik
+        self.DeclareVectorInputPort("iiwa_position_measured", 7)
+        self.DeclareVectorInputPort("wsg_state_measured", 2)
+        self.DeclareVectorOutputPort("proprio", 13, self._calc)
+
+    def proprio(self, q, width) -> np.ndarray:
+        return pose_to_vector(self.ik.fk(np.asarray(q, float)), float(width))
+
+    def _calc(self, context, output):
+        q = self.get_input_port(0).Eval(context)
+        width = self.get_input_port(1).Eval(context)[0]
+        output.SetFromVector(self.proprio(q, width))
+
+
+class PrivilegedState(LeafSystem):
+    """The scene's 17-wide `state` rebuilt from LCM: brick pose (9, from LCDP_BRICK_STATE), measured
+    joints (7) and measured opening (1). Only `lcdp sim-robot` publishes the brick pose."""
+
+    def __init__(self):
+        super().__init__()
+        self.DeclareAbstractInputPort("brick_scope", AbstractValue.Make(lcmt_scope()))
+        self.DeclareVectorInputPort("iiwa_position_measured", 7)
+        self.DeclareVectorInputPort("wsg_state_measured", 2)
+        self.DeclareVectorOutputPort("state", 17, self._calc)
+
+    @staticmethod
+    def brick(msg) -> np.ndarray:
+        value = np.asarray(msg.value, float)
+        if value.shape != (ch.BRICK_STATE_DIM,):
+            return np.full(ch.BRICK_STATE_DIM, np.nan)
+        return value
+
+    def _calc(self, context, output):
+        brick = self.brick(self.get_input_port(0).Eval(context))
+        q = self.get_input_port(1).Eval(context)
+        width = self.get_input_port(2).Eval(context)[0]
+        output.SetFromVector(np.concatenate([brick, q, [width]]))
+
+
+@dataclass
+class DeployOptions:
+    command_period: float = 0.005  # IIWA_COMMAND (the iiwa driver's 200 Hz)
+    wsg_command_period: float = 0.05
+    status_timeout: float = 0.5  # s without IIWA_STATUS / SCHUNK_WSG_STATUS -> HOLD
+    camera_timeout: float = 1.0  # s without a camera frame (image policies) -> HOLD
+    velocity_fraction: float = 1.0  # of the model's joint velocity limits, for the step limit
+    joint_limit_margin: float = 0.02  # rad inside the model's joint limits
+
+
+@dataclass
+class DeployDiagram:
+    diagram: object
+    policy: object
+    controller: EndEffectorController
+    safety: CommandSafetyFilter
+    proprio: ArmProprio
+    iiwa_status: IiwaStatusReceiver
+    wsg_status: SchunkWsgStatusReceiver
+    watch: LcmWatch
+    interface: LcmInterfaceSystem
+    required: list[str]  # channels the startup waits for
+    inputs: list[str] = field(default_factory=list)  # the policy system's inputs
+
+    def contexts(self, root):
+        return {name: getattr(self, name).GetMyMutableContextFromRoot(root)
+                for name in ("policy", "controller", "safety", "proprio")}
+
+
+def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions | None = None) -> DeployDiagram:
+    """Wire `policy_system` (any LeafSystem with an `action` output and inputs among
+    overhead_image / wrist_image / proprio / state) to the LCM hardware interface on `lcm`."""
+    options = options or DeployOptions()
+    period = 1.0 / float(task["control_rate"])
+    builder = DiagramBuilder()
+    # One LcmInterfaceSystem of our own pumps the bus (never an object from LcmBuses.Find()).
+    interface = builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+
+    def subscriber(channel, lcm_type, cpp=True):
+        return builder.AddNamedSystem(f"sub_{channel}", LcmSubscriberSystem.Make(
+            channel, lcm_type, interface, use_cpp_serializer=cpp))
+
+    iiwa_sub = subscriber(ch.IIWA_STATUS, lcmt_iiwa_status)
+    iiwa_status = builder.AddNamedSystem("iiwa_status", IiwaStatusReceiver(7))
+    builder.Connect(iiwa_sub.get_output_port(), iiwa_status.get_input_port())
+    wsg_sub = subscriber(ch.WSG_STATUS, lcmt_schunk_wsg_status)
+    wsg_status = builder.AddNamedSystem("wsg_status", SchunkWsgStatusReceiver())
+    builder.Connect(wsg_sub.get_output_port(), wsg_status.GetInputPort("lcmt_schunk_wsg_status"))
+    q_measured = iiwa_status.GetOutputPort("position_measured")
+    wsg_measured = wsg_status.GetOutputPort("state")
+
+    fk = ArmDiffIk(task, period)  # its own plant context: FK never disturbs the controller's IK
+    proprio = builder.AddNamedSystem("proprio", ArmProprio(fk))
+    builder.Connect(q_measured, proprio.get_input_port(0))
+    builder.Connect(wsg_measured, proprio.get_input_port(1))
+
+    policy = builder.AddNamedSystem("policy", policy_system)
+    required = [ch.IIWA_STATUS, ch.WSG_STATUS]
+    timeouts = {ch.IIWA_STATUS: options.status_timeout, ch.WSG_STATUS: options.status_timeout}
+    inputs = [policy.get_input_port(i).get_name() for i in range(policy.num_input_ports())]
+    for name in inputs:
+        port = policy.GetInputPort(name)
+        if name == "proprio":
+            builder.Connect(proprio.get_output_port(), port)
+        elif name.endswith("_image"):
+            camera = name[: -len("_image")]
+            channel = ch.camera_channel(camera)
+            sub = subscriber(channel, lcmt_image_array)
+            decode = builder.AddNamedSystem(f"images_{camera}", LcmImageArrayToImages())
+            builder.Connect(sub.get_output_port(), decode.image_array_t_input_port())
+            builder.Connect(decode.color_image_output_port(), port)
+            required.append(channel)
+            timeouts[channel] = max(options.camera_timeout, options.status_timeout)
+        elif name == "state":
+            sub = subscriber(ch.BRICK_STATE, lcmt_scope, cpp=False)
+            state = builder.AddNamedSystem("privileged_state", PrivilegedState())
+            builder.Connect(sub.get_output_port(), state.get_input_port(0))
+            builder.Connect(q_measured, state.get_input_port(1))
+            builder.Connect(wsg_measured, state.get_input_port(2))
+            builder.Connect(state.get_output_port(), port)
+            required.append(ch.BRICK_STATE)
+            timeouts[ch.BRICK_STATE] = max(options.camera_timeout, options.status_timeout)
+        else:
+            raise ValueError(f"the policy system has an input {name!r} that the hardware interface "
+                             f"cannot feed (it feeds proprio, <camera>_image and, in simulation, state)")
+
+    ik = ArmDiffIk(task, period)
+    controller = builder.AddNamedSystem("ee_controller", EndEffectorController(
+        ik, tuple(float(v) for v in task["wsg_opening_range"]), task["workspace"],
+        float(task["rotation_projection_tolerance"])))
+    builder.Connect(policy.GetOutputPort("action"), controller.GetInputPort("action"))
+
+    watch = LcmWatch(lcm, sorted(set(required) | {ch.IIWA_STATUS, ch.WSG_STATUS}))
+    lo = fk.plant.GetPositionLowerLimits() + options.joint_limit_margin
+    hi = fk.plant.GetPositionUpperLimits() - options.joint_limit_margin
+    safety = builder.AddNamedSystem("safety", CommandSafetyFilter(
+        q_lo=lo, q_hi=hi, v_max=options.velocity_fraction * fk.plant.GetVelocityUpperLimits(),
+        width_range=task["wsg_opening_range"], period=options.command_period, watch=watch,
+        timeouts=timeouts))
+    take_q = builder.AddNamedSystem("arm_desired_position", MatrixGain(np.hstack([np.eye(7), np.zeros((7, 7))])))
+    builder.Connect(controller.GetOutputPort("arm_desired_state"), take_q.get_input_port())
+    builder.Connect(take_q.get_output_port(), safety.GetInputPort("iiwa_position_desired"))
+    builder.Connect(controller.GetOutputPort("wsg_position"), safety.GetInputPort("wsg_position_desired"))
+    builder.Connect(q_measured, safety.GetInputPort("iiwa_position_measured"))
+    builder.Connect(wsg_measured, safety.GetInputPort("wsg_state_measured"))
+
+    iiwa_cmd = builder.AddNamedSystem("iiwa_command", IiwaCommandSender(7, IiwaControlMode.kPositionOnly))
+    builder.Connect(safety.GetOutputPort("iiwa_position_command"), iiwa_cmd.GetInputPort("position"))
+    iiwa_pub = builder.AddNamedSystem("pub_IIWA_COMMAND", LcmPublisherSystem.Make(
+        ch.IIWA_COMMAND, lcmt_iiwa_command, interface, publish_period=options.command_period,
+        use_cpp_serializer=True))
+    builder.Connect(iiwa_cmd.get_output_port(), iiwa_pub.get_input_port())
+    wsg_cmd = builder.AddNamedSystem("wsg_command", SchunkWsgCommandSender())
+    builder.Connect(safety.GetOutputPort("wsg_position_command"), wsg_cmd.GetInputPort("position"))
+    wsg_pub = builder.AddNamedSystem("pub_SCHUNK_WSG_COMMAND", LcmPublisherSystem.Make(
+        ch.WSG_COMMAND, lcmt_schunk_wsg_command, interface, publish_period=options.wsg_command_period,
+        use_cpp_serializer=True))
+    builder.Connect(wsg_cmd.get_output_port(), wsg_pub.get_input_port())
+
+    diagram = builder.Build()
+    diagram.set_name("lcdp_deploy")
+    return DeployDiagram(diagram, policy, controller, safety, proprio, iiwa_status, wsg_status, watch,
+                         interface, required, inputs)
+
+
+def decode_initial(watch: LcmWatch) -> tuple[np.ndarray, float]:
+    """(measured joints, measured opening) from the last IIWA_STATUS and SCHUNK_WSG_STATUS seen."""
+    iiwa = lcmt_iiwa_status.decode(watch.stats[ch.IIWA_STATUS].payload)
+    wsg = lcmt_schunk_wsg_status.decode(watch.stats[ch.WSG_STATUS].payload)
+    if iiwa.num_joints != 7:
+        raise ValueError(f"IIWA_STATUS reports {iiwa.num_joints} joints; this deploy drives a 7-joint iiwa")
+    return np.asarray(iiwa.joint_position_measured, float), float(wsg.actual_position_mm) / 1000.0
+
+
+def decode_brick(watch: LcmWatch) -> np.ndarray | None:
+    stats = watch.stats.get(ch.BRICK_STATE)
+    if stats is None or stats.payload is None:
+        return None
+    return PrivilegedState.brick(lcmt_scope.decode(stats.payload))
+
+
+def hold_messages(q, width, utime: int) -> tuple[bytes, bytes]:
+    """IIWA_COMMAND and SCHUNK_WSG_COMMAND payloads that hold `q` and `width` (sent at shutdown)."""
+    iiwa = lcmt_iiwa_command()
+    iiwa.utime = int(utime)
+    iiwa.num_joints = 7
+    iiwa.joint_position = [float(v) for v in q]
+    iiwa.num_torques = 0
+    iiwa.joint_torque = []
+    wsg = lcmt_schunk_wsg_command()
+    wsg.utime = int(utime)
+    wsg.target_position_mm = 1000.0 * float(width)
+    wsg.force = 40.0
+    return iiwa.encode(), wsg.encode()

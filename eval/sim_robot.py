@@ -1,0 +1,135 @@
+"""`lcdp sim-robot grasp-return`: the robot side of the hardware interface, simulated, in its own process.
+
+The grasp-and-return cell with Drake's IiwaDriver and SchunkWsgDriver in LCM mode and both cameras
+publishing `lcmt_image_array` (see `lcdp.eval.hardware.sim_diagram`), paced to real time, so that
+`lcdp deploy` on the same LCM URL cannot tell it from the real robot. The task monitor (the same
+one eval scores with) watches the brick; the run ends when the task is over (the brick returned
+somewhere, or dropped), at `--duration`, or on Ctrl-C / SIGTERM, and prints the outcome as its last
+line, one JSON object (SPEC §9): task_success, manipulation_completion, events, and the figures of
+the run (real-time factor, command rates).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+
+import numpy as np
+
+from lcdp.eval.hardware import channels as ch
+
+ARM_TASKS = ("grasp-return",)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("task", help="the scene to simulate: grasp-return (the arm + gripper task)")
+    parser.add_argument("--lcm", default=ch.DEFAULT_LCM_URL, metavar="URL",
+                        help=f"LCM URL shared with `lcdp deploy` (default {ch.DEFAULT_LCM_URL}: this machine only)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="simulated seconds before giving up (default: the task's time limit)")
+    parser.add_argument("--seed", type=int, default=0, help="initial condition seed (brick pose on its mat)")
+    parser.add_argument("--mode", choices=("left", "right"), default="left", help="which mat the brick starts on")
+    parser.add_argument("--no-cameras", action="store_true",
+                        help="do not render or publish camera images (expert / state policies only)")
+    parser.add_argument("--realtime-rate", type=float, default=1.0,
+                        help="target real-time rate (1.0 = wall clock, as hardware)")
+    parser.add_argument("--meshcat", action="store_true", help="show the cell in Meshcat (localhost)")
+
+
+def run(args) -> int:
+    if args.task not in ARM_TASKS:
+        raise ValueError(f"sim-robot simulates the iiwa + Schunk WSG cell of grasp-return; "
+                         f"task {args.task!r} has no hardware counterpart")
+    if args.realtime_rate <= 0:
+        raise ValueError("--realtime-rate must be positive")
+    from drake import lcmt_schunk_wsg_command
+    from pydrake.systems.analysis import Simulator
+
+    from lcdp.eval.hardware.lcm_url import open_lcm
+    from lcdp.eval.hardware.sim_diagram import build_sim_robot
+    from lcdp.eval.hardware.watch import LcmWatch
+
+    lcm = open_lcm(args.lcm)
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import Meshcat, MeshcatParams
+
+        meshcat = Meshcat(MeshcatParams(host="localhost"))
+        print(f"lcdp sim-robot: Meshcat at {meshcat.web_url()}", file=sys.stderr, flush=True)
+    robot = build_sim_robot(lcm, cameras=not args.no_cameras, meshcat=meshcat)
+    scene = robot.scene
+    duration = float(args.duration if args.duration is not None else scene.spec.time_limit)
+    period = scene.control_period
+    watch = LcmWatch(lcm, [ch.IIWA_COMMAND, ch.WSG_COMMAND])
+
+    simulator = Simulator(robot.diagram)
+    context = simulator.get_mutable_context()
+    ic = scene.sample_initial_condition(np.random.default_rng(args.seed), args.mode)
+    robot.set_initial_condition(context, ic)
+    # Homing: the WSG driver commands a 20 mm opening until it hears a command; a real cell is
+    # homed before a run, so the simulated one starts with the gripper held at its home opening.
+    home = lcmt_schunk_wsg_command()
+    home.utime, home.target_position_mm, home.force = 0, 1000.0 * ic.gripper_width, 40.0
+    lcm.Publish(ch.WSG_COMMAND, home.encode())
+    simulator.set_target_realtime_rate(args.realtime_rate)
+    simulator.Initialize()
+
+    stop = {"signal": None}
+
+    def on_signal(signum, frame):
+        if stop["signal"] is not None:
+            raise KeyboardInterrupt
+        stop["signal"] = signal.Signals(signum).name
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    print(f"lcdp sim-robot: grasp-return, brick on the {args.mode} mat (seed {args.seed}), {duration:.0f} s; "
+          f"LCM {args.lcm}: publishing {ch.IIWA_STATUS}, {ch.WSG_STATUS}, "
+          + "".join(f"{ch.camera_channel(c)}, " for c in robot.cameras)
+          + f"{ch.BRICK_STATE}; listening on {ch.IIWA_COMMAND}, {ch.WSG_COMMAND}", file=sys.stderr, flush=True)
+
+    monitor = scene.new_monitor(args.mode)
+    started = time.monotonic()
+    ended = "duration"
+    steps = 0
+    first_command_t = None
+    limit = int(round(duration / period))
+    while True:
+        obs = robot.observe(context)
+        scene.update_monitor(monitor, context.get_time(), obs)
+        if monitor.done:
+            ended = "task_over"
+            break
+        if stop["signal"] is not None:
+            ended = f"stopped ({stop['signal']})"
+            break
+        if steps >= limit:
+            break
+        steps += 1
+        simulator.AdvanceTo(steps * period)
+        if first_command_t is None and watch.stats[ch.IIWA_COMMAND].count:
+            first_command_t = context.get_time()
+    wall = time.monotonic() - started
+    outcome = monitor.outcome()
+    record = {
+        "task": args.task,
+        "mode": args.mode,
+        "seed": args.seed,
+        "task_success": bool(outcome["task_success"]),
+        "manipulation_completion": bool(outcome["manipulation_completion"]),
+        "events": outcome["events"],
+        "failure_reason": monitor.failure_reason or (None if outcome["task_success"] else "timeout"),
+        "ended": ended,
+        "sim_time": round(context.get_time(), 3),
+        "wall_time": round(wall, 3),
+        "realtime_factor": round(context.get_time() / wall, 3) if wall > 0 else None,
+        "first_command_sim_time": None if first_command_t is None else round(first_command_t, 3),
+        "commands": {c: {"count": s.count, "rate_hz": None if s.rate() is None else round(s.rate(), 1),
+                         "max_gap_s": round(s.gaps_max, 4)} for c, s in watch.stats.items()},
+        "initial_condition": ic.to_dict(),
+        "final_state": [round(float(v), 5) for v in obs["state"]],
+    }
+    print(json.dumps(record), flush=True)
+    return 0
