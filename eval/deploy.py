@@ -15,6 +15,7 @@ measured position, says so on stderr, and the run ends with exit code 3.
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import statistics
@@ -54,13 +55,7 @@ def add_arguments(parser) -> None:
                         help="give up when the robot's first status has not arrived after this long")
     parser.add_argument("--command-rate", type=float, default=200.0, metavar="HZ",
                         help="IIWA_COMMAND rate (default 200, the iiwa driver's status rate)")
-    parser.add_argument("--realtime-rate", type=float, default=1.0, help=argparse_suppress())
-
-
-def argparse_suppress():
-    import argparse
-
-    return argparse.SUPPRESS
+    parser.add_argument("--realtime-rate", type=float, default=1.0, help=argparse.SUPPRESS)  # (tests only)
 
 
 def _log(line: str) -> None:

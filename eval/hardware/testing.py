@@ -123,3 +123,57 @@ class Lcdp:
             if line.startswith("{"):
                 return json.loads(line)
         raise AssertionError(f"lcdp {' '.join(self.args)} printed no JSON line; stderr: {self.stderr()[-2000:]}")
+
+
+# ---- hand-made robot messages (in-process tests) --------------------------------------------------
+def iiwa_status_message(q, utime: int = 0) -> bytes:
+    from drake import lcmt_iiwa_status
+
+    msg = lcmt_iiwa_status()
+    msg.utime = int(utime)
+    msg.num_joints = 7
+    q = [float(v) for v in q]
+    msg.joint_position_measured = q
+    msg.joint_velocity_estimated = [0.0] * 7
+    msg.joint_position_commanded = q
+    msg.joint_position_ipo = [0.0] * 7
+    msg.joint_torque_measured = [0.0] * 7
+    msg.joint_torque_commanded = [0.0] * 7
+    msg.joint_torque_external = [0.0] * 7
+    return msg.encode()
+
+
+def wsg_status_message(width: float, utime: int = 0) -> bytes:
+    from drake import lcmt_schunk_wsg_status
+
+    msg = lcmt_schunk_wsg_status()
+    msg.utime = int(utime)
+    msg.actual_position_mm = 1000.0 * float(width)
+    msg.actual_force = 0.0
+    msg.actual_speed_mm_per_s = 0.0
+    return msg.encode()
+
+
+def image_array_message(rgb: np.ndarray, frame_name: str, utime: int = 0) -> bytes:
+    """One uncompressed RGBA8 color image as `lcmt_image_array` (what Drake's cameras publish)."""
+    from drake import lcmt_header, lcmt_image, lcmt_image_array
+
+    rgb = np.asarray(rgb, np.uint8)
+    h, w = rgb.shape[:2]
+    rgba = np.concatenate([rgb, np.full((h, w, 1), 255, np.uint8)], axis=2)
+    header = lcmt_header()
+    header.seq, header.utime, header.frame_name = 0, int(utime), frame_name
+    image = lcmt_image()
+    image.header = header
+    image.width, image.height, image.row_stride = w, h, 4 * w
+    image.pixel_format = lcmt_image.PIXEL_FORMAT_RGBA
+    image.channel_type = lcmt_image.CHANNEL_TYPE_UINT8
+    image.bigendian = False
+    image.compression_method = lcmt_image.COMPRESSION_METHOD_NOT_COMPRESSED
+    image.data = rgba.tobytes()
+    image.size = len(image.data)
+    array = lcmt_image_array()
+    array.header = header
+    array.num_images = 1
+    array.images = [image]
+    return array.encode()

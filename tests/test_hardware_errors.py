@@ -1,0 +1,168 @@
+"""Bad input to `lcdp deploy` / `lcdp sim-robot`, and the safety filter's rules, checked one by one."""
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+
+from lcdp.eval.hardware import lcm_url  # noqa: E402
+from lcdp.eval.hardware.safety import CommandSafetyFilter  # noqa: E402
+from lcdp.eval.hardware.testing import free_lcm_url, tiny_checkpoint  # noqa: E402
+
+
+def _lcdp(*args, timeout=60):
+    return subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def push_ckpt(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory.mktemp("hw_err") / "push", task="push-return", obs="state")
+
+
+def test_pushing_checkpoint_is_refused_for_the_arm(push_ckpt):
+    r = _lcdp("deploy", "grasp-return", "--ckpt", str(push_ckpt), "--lcm", free_lcm_url())
+    assert r.returncode == 2, r.stderr
+    assert "push-return" in r.stderr and "refused" in r.stderr and "Traceback" not in r.stderr
+    # and a pushing task has no hardware at all
+    r = _lcdp("deploy", "push-return", "--ckpt", str(push_ckpt))
+    assert r.returncode == 2 and "no hardware counterpart" in r.stderr, r.stderr
+    r = _lcdp("sim-robot", "push-t")
+    assert r.returncode == 2 and "no hardware counterpart" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("url, words", [
+    ("udpm://10.1.2.3:7667?ttl=0", "not an IPv4 multicast address"),
+    ("udpm://239.255.76.67:notaport?ttl=0", "port"),
+    ("udpm://239.255.76.67:7667?ttl=0&color=red", "unknown option"),
+    ("tcp://localhost:7667", "expected udpm://"),
+])
+def test_bad_lcm_url_is_a_clear_error(url, words):
+    with pytest.raises(lcm_url.LcmUrlError, match=words):
+        lcm_url.open_lcm(url)
+
+
+def test_bad_lcm_url_on_the_command_line():
+    r = _lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", "udpm://10.1.2.3:7667?ttl=0")
+    assert r.returncode == 2 and "not an IPv4 multicast address" in r.stderr, r.stderr
+    r = _lcdp("sim-robot", "grasp-return", "--lcm", "udpm://239.255.76.67:99999?ttl=0")
+    assert r.returncode == 2 and "port" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_lcm_url_that_delivers_nothing_is_refused(monkeypatch):
+    """A well-formed URL whose socket never delivers (what DrakeLcm gives when it cannot join the group)."""
+
+    class DeadLcm:
+        def __init__(self, url):
+            pass
+
+        def Subscribe(self, channel, handler):
+            pass
+
+        def Publish(self, channel, data):
+            pass
+
+        def HandleSubscriptions(self, timeout_ms):
+            time.sleep(timeout_ms / 1000)
+            return 0
+
+    monkeypatch.setattr(lcm_url, "DrakeLcm", DeadLcm)
+    with pytest.raises(lcm_url.LcmUrlError, match="did not come back"):
+        lcm_url.open_lcm("udpm://239.255.76.67:7667?ttl=0", self_test_timeout=0.3)
+
+
+def test_real_loopback_url_opens():
+    lcm_url.open_lcm(free_lcm_url())
+
+
+def test_startup_without_a_robot_times_out_clearly():
+    started = time.monotonic()
+    r = _lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", free_lcm_url(), "--startup-timeout", "1")
+    assert r.returncode == 2, r.stderr
+    assert "no message on IIWA_STATUS" in r.stderr and "sim-robot" in r.stderr and "Nothing was commanded" in r.stderr
+    assert time.monotonic() - started < 30
+
+
+# ---- the safety filter ----------------------------------------------------------------------------
+class _Watch:
+    def __init__(self):
+        self.ages = {"IIWA_STATUS": 0.0}
+
+    def age(self, channel, now=None):
+        return self.ages[channel]
+
+
+def _filter(watch=None, clock=None):
+    lo, hi = -np.ones(7), np.ones(7)
+    lines = []
+    f = CommandSafetyFilter(q_lo=lo, q_hi=hi, v_max=np.full(7, 2.0), width_range=(0.0, 0.11), period=0.005,
+                            watch=watch, timeouts={"IIWA_STATUS": 0.5}, clock=clock or (lambda: 0.0),
+                            log=lines.append)
+    return f, lines
+
+
+def _step(f, ctx, q_des, w_des, q_meas=np.zeros(7), w_meas=0.05):
+    f.get_input_port(0).FixValue(ctx, np.asarray(q_des, float))
+    f.get_input_port(1).FixValue(ctx, [w_des])
+    f.get_input_port(2).FixValue(ctx, np.asarray(q_meas, float))
+    f.get_input_port(3).FixValue(ctx, [w_meas, 0.0])
+    f._update(ctx, ctx.get_mutable_state())  # the periodic event's handler, in place
+    return (np.array(f.GetOutputPort("iiwa_position_command").Eval(ctx)),
+            float(f.GetOutputPort("wsg_position_command").Eval(ctx)[0]))
+
+
+def test_safety_filter_limits_steps_joints_and_gripper():
+    t = [0.0]
+    f, lines = _filter(clock=lambda: t[0])
+    ctx = f.CreateDefaultContext()
+    f.initialize(ctx, np.zeros(7), 0.05)
+    t[0] = 0.005
+    q, w = _step(f, ctx, np.full(7, 0.5), 0.5)  # a 0.5 rad jump and an impossible opening
+    np.testing.assert_allclose(q, np.full(7, 2.0 * 0.005))  # v_max * wall dt
+    assert w == pytest.approx(0.11)
+    t[0] = 0.010 + 0.0001  # a burst after a stall is capped at two periods
+    q2, _ = _step(f, ctx, np.full(7, 0.5), -0.2)
+    np.testing.assert_allclose(q2 - q, np.full(7, 2.0 * 0.0051))
+    t[0] = 10.0  # a long stall does not allow a long jump
+    q3, w3 = _step(f, ctx, np.full(7, 0.5), -0.2)
+    np.testing.assert_allclose(q3 - q2, np.full(7, 2.0 * 0.01))
+    assert w3 == 0.0
+    for _ in range(400):  # beyond the joint limits: stops at the limit
+        t[0] += 0.005
+        q, _ = _step(f, ctx, np.full(7, 5.0), 0.05)
+    np.testing.assert_allclose(q, np.ones(7))
+    info = f.info(ctx)
+    assert info["step_limited"] > 0 and info["joint_clamped"] > 0 and info["width_clamped"] == 3
+    assert not f.holding(ctx) and not lines
+
+
+def test_safety_filter_holds_on_lost_status_and_on_nan():
+    watch = _Watch()
+    t = [0.0]
+    f, lines = _filter(watch, clock=lambda: t[0])
+    ctx = f.CreateDefaultContext()
+    f.initialize(ctx, np.zeros(7), 0.05)
+    t[0] = 0.005
+    _step(f, ctx, np.full(7, 0.001), 0.05)
+    watch.ages["IIWA_STATUS"] = 0.6
+    q_meas = np.full(7, 0.2)
+    t[0] = 0.010
+    q, w = _step(f, ctx, np.full(7, 0.9), 0.1, q_meas=q_meas, w_meas=0.03)
+    np.testing.assert_allclose(q, q_meas)
+    assert w == pytest.approx(0.03) and f.holding(ctx)
+    assert len(lines) == 1 and "lost IIWA_STATUS" in lines[0] and "0.60 s" in lines[0]
+    watch.ages["IIWA_STATUS"] = 0.0  # latched: a returning status does not resume motion
+    t[0] = 0.015
+    q, _ = _step(f, ctx, np.full(7, 0.9), 0.1, q_meas=np.zeros(7))
+    np.testing.assert_allclose(q, q_meas)
+    assert len(lines) == 1
+
+    f, lines = _filter(_Watch(), clock=lambda: 0.0)
+    ctx = f.CreateDefaultContext()
+    f.initialize(ctx, np.zeros(7), 0.05)
+    q, _ = _step(f, ctx, np.full(7, np.nan), 0.05, q_meas=np.full(7, 0.1))
+    np.testing.assert_allclose(q, np.full(7, 0.1))
+    assert f.holding(ctx) and "non-finite" in lines[0]
