@@ -160,6 +160,25 @@ def test_safety_filter_holds_on_lost_status_and_on_nan():
     np.testing.assert_allclose(q, q_meas)
     assert len(lines) == 1
 
+    # A stall of the deploy loop itself (the update comes late) is judged after the next pump.
+    watch = _Watch()
+    t = [0.0]
+    f, lines = _filter(watch, clock=lambda: t[0])
+    ctx = f.CreateDefaultContext()
+    f.initialize(ctx, np.zeros(7), 0.05)
+    watch.ages["IIWA_STATUS"] = 0.8
+    t[0] = 0.8
+    _step(f, ctx, np.zeros(7), 0.05)
+    assert not f.holding(ctx) and not lines
+    watch.ages["IIWA_STATUS"] = 0.001  # the pump after the stall found fresh status
+    t[0] = 0.801
+    _step(f, ctx, np.zeros(7), 0.05)
+    assert not f.holding(ctx)
+    watch.ages["IIWA_STATUS"] = 0.8  # ...or found none: now it holds
+    t[0] = 0.802
+    _step(f, ctx, np.zeros(7), 0.05)
+    assert f.holding(ctx) and len(lines) == 1
+
     f, lines = _filter(_Watch(), clock=lambda: 0.0)
     ctx = f.CreateDefaultContext()
     f.initialize(ctx, np.zeros(7), 0.05)

@@ -12,7 +12,8 @@ Per command period:
     at the speed limit;
   * the gripper opening is clamped to the gripper's range;
   * a non-finite desired command, or a watched channel (the iiwa and WSG status, and the camera
-    streams an image policy reads) silent for longer than its timeout, latches HOLD: from then on
+    streams an image policy reads) silent for longer than its timeout, latches HOLD (a stall of the
+    deploy loop itself is not mistaken for silence: the check waits for the pump after it): from then on
     the command is the last measured arm position and gripper opening, and one line on stderr says
     why. The latch only clears by restarting the deploy.
 """
@@ -105,7 +106,10 @@ class CommandSafetyFilter(LeafSystem):
         w_meas = float(self.get_input_port(3).Eval(context)[0])
         q_des = np.asarray(self.get_input_port(0).Eval(context), float)
         w_des = float(self.get_input_port(1).Eval(context)[0])
-        reason = self._stale()
+        # A watched stream is judged only right after the bus was pumped: when this update comes
+        # late (our own loop stalled, e.g. in the same event batch as a slow policy step), the
+        # arrival times are as old as the stall; the next update, one pump later, judges them.
+        reason = self._stale() if wall_dt <= 2 * self.period else None
         if reason is None and not (np.all(np.isfinite(q_des)) and np.isfinite(w_des)):
             reason = "non-finite desired command"
         if reason is not None:
