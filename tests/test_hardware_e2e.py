@@ -136,7 +136,8 @@ def test_lost_status_holds_last_measured_position():
         assert "holding the last measured position" in line
         assert timeout - 0.06 <= delay <= timeout + 0.5, delay  # (0.06: WSG status is 20 Hz)
         time.sleep(0.5)
-        last_measured = [q for t, q in listener.status if t <= killed][-1]
+        last_measured = listener.status[-1][1]  # (the robot's last words may land just after the kill)
+        assert listener.status[-1][0] < killed + 0.1
         after = [q for t, q in listener.commands if t > held_at + 0.05]
         assert len(after) > 20  # deploy keeps commanding...
         for q in after:  # ...the last measured position, not the policy's
