@@ -155,3 +155,26 @@ class PushReturnExpert:
             if self._push(block, yaw, self.return_goal, pusher):
                 self.phase = "done"
         return self.command.copy()
+
+
+def center_poses(jobs) -> np.ndarray:
+    """For (seed, mode) jobs: the block's pose (x, y, yaw) when the expert has reached neutral after
+    pushing it to the center. A module-level function so a process pool can run it (the
+    side-independence check of the center pose)."""
+    import lcdp.envs
+
+    env = lcdp.envs.make("push-return", cameras=False)
+    expert = PushReturnExpert(env.scene)
+    out = []
+    for seed, mode in jobs:
+        obs, info = env.reset(seed=seed, mode=mode)
+        expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
+        while expert.phase != "wait":
+            obs, info = env.step(expert.act(obs))
+            if info["done"]:
+                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the wait at neutral")
+        if [e["event"] for e in info["events"]] != ["center", "neutral"]:
+            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the wait")
+        out.append(obs["state"][:3])
+    return np.array(out)
+

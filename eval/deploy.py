@@ -141,17 +141,7 @@ def make_policy_system(args, scene):
     from lcdp.eval.evaluate import PolicySpec, make_policy_factory
 
     if args.policy == "expert":
-        from lcdp.datagen.generate import make_expert
-        from lcdp.eval.hardware.expert import ArmExpertPolicySystem
-
-        # ExpertPolicySystem deep-copies the expert, and with it the scene it refers to, whose
-        # pydrake handles cannot be copied; the scene is read-only task constants, so copies share it.
-        scene.__deepcopy__ = lambda memo: scene
-        dims = scene.spec.dims
-        system = ArmExpertPolicySystem(make_expert(args.task, scene), state_dim=dims["state"],
-                                       action_dim=dims["action"], proprio_dim=dims["proprio"],
-                                       period=scene.control_period)
-        return system, PolicySpec("expert")
+        return make_policy_factory(PolicySpec("expert"), args.task)(scene), PolicySpec("expert")
     else:
         check_checkpoint_for_arm(args.ckpt, args.task)
         spec = PolicySpec("checkpoint", ckpt=args.ckpt, device=args.device, context=args.context,

@@ -169,22 +169,19 @@ def test_footprints_come_from_the_model_files(push_return):
         scene.spawn_markers["right"]).area < 1e-12
 
 
-def test_block_pose_at_center_has_the_same_distribution_for_both_sides(push_return):
+def test_block_pose_at_center_has_the_same_distribution_for_both_sides():
     """Nothing but memory tells the side: 50 expert demos per side, block pose when the pusher is at neutral."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
     from scipy.stats import ks_2samp
 
-    env, expert = push_return, PushReturnExpert(push_return.scene)
-    poses = {"left": [], "right": []}
-    for seed in range(50):
-        for mode in poses:
-            obs, info = env.reset(seed=1000 + seed, mode=mode)
-            expert.reset(env.initial_condition, np.random.default_rng([1000 + seed, 1]))
-            while expert.phase != "wait":
-                obs, info = env.step(expert.act(obs))
-                assert not info["done"], info
-            assert [e["event"] for e in info["events"]] == ["center", "neutral"]
-            poses[mode].append(obs["state"][:3])
-    left, right = np.array(poses["left"]), np.array(poses["right"])
+    from lcdp.datagen.push_expert import center_poses
+
+    jobs = [(1000 + seed, mode) for seed in range(50) for mode in ("left", "right")]
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
+        halves = list(pool.map(center_poses, [jobs[0::2], jobs[1::2]]))
+    left, right = halves  # jobs alternate left, right
     spread = np.sqrt((left.var(0) + right.var(0)) / 2)
     for j, name in enumerate(("x", "y", "yaw")):
         assert abs(left[:, j].mean() - right[:, j].mean()) < 0.35 * spread[j], name
