@@ -61,7 +61,8 @@ from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuil
 from pydrake.systems.primitives import MatrixGain
 
 from lcdp.envs.monitor import MemoryTaskMonitor
-from lcdp.envs.scene import Scenario, add_cameras, add_plant, box_footprints, load_scenario, make_parser
+from lcdp.envs.scene import (Scenario, add_plant, box_footprints, export_observations_and_build, load_scenario,
+                             make_parser)
 from lcdp.envs.spec import TaskSpec
 from lcdp.models import MODELS_DIR
 
@@ -413,17 +414,9 @@ class GraspScene:
             (self.left_joint.position_start(), self.right_joint.position_start())))
         builder.Connect(plant.get_body_poses_output_port(), observation.GetInputPort("body_poses"))
         builder.Connect(plant.get_state_output_port(), observation.GetInputPort("plant_state"))
-        builder.ExportOutput(observation.GetOutputPort("proprio"), "proprio")
-        builder.ExportOutput(observation.GetOutputPort("state"), "state")
         self.cameras = cameras
-        if cameras:
-            for name, sensor in add_cameras(builder, plant, scene_graph, scenario.cameras).items():
-                builder.ExportOutput(sensor.color_image_output_port(), f"{name}_image")
-        if meshcat is not None:
-            from pydrake.geometry import MeshcatVisualizer
-
-            MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
-        self.diagram: Diagram = builder.Build()
+        self.diagram: Diagram = export_observations_and_build(builder, plant, scene_graph, scenario, observation,
+                                                              cameras=cameras, meshcat=meshcat)
         self._root_context: Context | None = None
         self.projected_rotations = 0  # actions whose rotation block the projection moved materially
         self.ik_limited_actions = 0  # actions diff IK could not reach within one period

@@ -25,7 +25,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSyst
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, Saturation
 
 from lcdp.envs.monitor import CoverageMonitor, MemoryTaskMonitor, place, overlap_fraction, yaw_of
-from lcdp.envs.scene import Scenario, add_cameras, add_plant, box_footprints, load_scenario
+from lcdp.envs.scene import Scenario, add_plant, box_footprints, export_observations_and_build, load_scenario
 from lcdp.envs.spec import TaskSpec
 
 
@@ -139,17 +139,9 @@ class PushScene:
             "observation", PlanarObservation(plant, self.object_body, self.pusher_body, proprio_dim)
         )
         builder.Connect(plant.get_body_poses_output_port(), observation.get_input_port())
-        builder.ExportOutput(observation.GetOutputPort("proprio"), "proprio")
-        builder.ExportOutput(observation.GetOutputPort("state"), "state")
         self.cameras = cameras
-        if cameras:
-            for name, sensor in add_cameras(builder, plant, scene_graph, scenario.cameras).items():
-                builder.ExportOutput(sensor.color_image_output_port(), f"{name}_image")
-        if meshcat is not None:
-            from pydrake.geometry import MeshcatVisualizer
-
-            MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
-        self.diagram: Diagram = builder.Build()
+        self.diagram: Diagram = export_observations_and_build(builder, plant, scene_graph, scenario, observation,
+                                                              cameras=cameras, meshcat=meshcat)
 
         markers = box_footprints(plant, scene_graph, task["marker_model"], world=True)
         self.table = box_footprints(plant, scene_graph, "table", world=True)["top"]

@@ -126,3 +126,21 @@ def box_footprints(plant: MultibodyPlant, scene_graph: SceneGraph, model: str, *
     if not out:
         raise ValueError(f"model {model!r} has no box visuals to take footprints from")
     return out
+
+
+def export_observations_and_build(builder: DiagramBuilder, plant: MultibodyPlant, scene_graph: SceneGraph,
+                                  scenario: Scenario, observation, *, cameras: bool, meshcat=None):
+    """The common end of every scene: export `proprio` and `state` from the scene's observation
+    system, add and export the cameras (`<name>_image`) when asked, visualize in Meshcat when given
+    one, and build the diagram."""
+    builder.ExportOutput(observation.GetOutputPort("proprio"), "proprio")
+    builder.ExportOutput(observation.GetOutputPort("state"), "state")
+    if cameras:
+        for name, sensor in add_cameras(builder, plant, scene_graph, scenario.cameras).items():
+            builder.ExportOutput(sensor.color_image_output_port(), f"{name}_image")
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer
+
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+    return builder.Build()
+

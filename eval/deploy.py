@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import statistics
 import sys
 import time
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lcdp.eval.hardware import channels as ch
+from lcdp.eval.hardware.stop import StopRequest
 
 ARM_TASKS = ("grasp-return",)
 EXIT_HOLD = 3
@@ -236,15 +236,7 @@ def run(args) -> int:
             setattr(inner, name, timers[name])
     safety = deploy.safety
 
-    stop = {"signal": None}
-
-    def on_signal(signum, frame):
-        if stop["signal"] is not None:
-            raise KeyboardInterrupt
-        stop["signal"] = signal.Signals(signum).name
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = StopRequest()
 
     simulator.set_target_realtime_rate(args.realtime_rate)
     safety.initialize(contexts["safety"], q0, width0)
@@ -260,8 +252,8 @@ def run(args) -> int:
     limit = int(round(duration / period))
     sub_steps = max(1, int(round(period / options.command_period)))
     while steps < limit:
-        if stop["signal"] is not None:
-            ended = f"stopped ({stop['signal']})"
+        if stop.signal is not None:
+            ended = f"stopped ({stop.signal})"
             break
         steps += 1
         # Advance one command period at a time so that every command sent is known to the latency probe.

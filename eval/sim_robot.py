@@ -12,13 +12,13 @@ the run (real-time factor, command rates).
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
 
 import numpy as np
 
 from lcdp.eval.hardware import channels as ch
+from lcdp.eval.hardware.stop import StopRequest
 
 ARM_TASKS = ("grasp-return",)
 
@@ -76,15 +76,7 @@ def run(args) -> int:
     simulator.set_target_realtime_rate(args.realtime_rate)
     simulator.Initialize()
 
-    stop = {"signal": None}
-
-    def on_signal(signum, frame):
-        if stop["signal"] is not None:
-            raise KeyboardInterrupt
-        stop["signal"] = signal.Signals(signum).name
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = StopRequest()
     print(f"lcdp sim-robot: grasp-return, brick on the {args.mode} mat (seed {args.seed}), {duration:.0f} s; "
           f"LCM {args.lcm}: publishing {ch.IIWA_STATUS}, {ch.WSG_STATUS}, "
           + "".join(f"{ch.camera_channel(c)}, " for c in robot.cameras)
@@ -102,8 +94,8 @@ def run(args) -> int:
         if monitor.done:
             ended = "task_over"
             break
-        if stop["signal"] is not None:
-            ended = f"stopped ({stop['signal']})"
+        if stop.signal is not None:
+            ended = f"stopped ({stop.signal})"
             break
         if steps >= limit:
             break
