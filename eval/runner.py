@@ -109,23 +109,24 @@ class ClosedLoop:
         except Exception:
             final_state = None
         outcome = monitor.outcome()
-        if reason is None:
+        aborted = reason is not None  # invalid_action or simulator_error: the trial counts as failed
+        if not aborted:
             reason = monitor.failure_reason or (None if outcome["task_success"] else "timeout")
+        success = bool(outcome["task_success"]) and not aborted
         record = {
             "trial": trial.index,
             "seed": trial.seed,
             "mode": trial.mode,
-            "task_success": bool(outcome["task_success"]) and reason not in ("invalid_action", "simulator_error"),
-            "manipulation_completion": bool(outcome.get("manipulation_completion", outcome["task_success"])),
+            "task_success": success,
+            "manipulation_completion": bool(outcome.get("manipulation_completion", outcome["task_success"]))
+            and not aborted,
             "events": outcome["events"],
-            "failure_reason": None if outcome["task_success"] and reason is None else reason,
+            "failure_reason": None if success else reason,
             "sim_time": round(self.context.get_time(), 3),
             "wall_time": round(time.time() - started, 3),
             "initial_condition": ic.to_dict(),
             "final_state": final_state,
         }
-        if reason in ("invalid_action", "simulator_error"):
-            record["task_success"] = record["manipulation_completion"] = False
         if error:
             record["error"] = error
             record["traceback"] = tb
