@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
     parser.add_argument("--time-limit", type=float, default=None,
                         help="end trials earlier than the task's limit (quick checks only; recorded in the summary)")
+    parser.add_argument("--batch", type=int, default=1,
+                        help="checkpoint policies: trials each worker runs side by side, sampled in one denoiser batch")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process (0: torch's default)")
     parser.add_argument("--quiet", action="store_true")
 
@@ -71,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                               args.verify)
             folder = out if len(ckpts) == 1 else out / Path(ckpt).name
             config = EvalConfig(args.task, spec, str(folder), args.trials, args.seed, args.workers, args.videos,
-                                args.meshcat_html, args.resume, shard, not args.quiet, args.time_limit)
+                                args.meshcat_html, args.resume, shard, not args.quiet, args.time_limit, args.batch)
             summary = evaluate(config, pool)
             results.append(summary)
             print(markdown_table(summary))

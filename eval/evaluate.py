@@ -64,6 +64,7 @@ class EvalConfig:
     shard: tuple[int, int] = (0, 1)
     progress: bool = True
     time_limit: float | None = None  # shorter than the task's, for quick checks only
+    batch: int = 1  # checkpoint policies: trials each worker runs in lockstep, denoiser calls batched
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self):
@@ -73,6 +74,8 @@ class EvalConfig:
             raise ValueError(f"unknown task {self.task!r}; known: {', '.join(lcdp.envs.TASKS)}")
         if self.trials < 1:
             raise ValueError("--trials must be at least 1")
+        if self.batch < 1:
+            raise ValueError("--batch must be at least 1")
         i, n = self.shard
         if not (n >= 1 and 0 <= i < n):
             raise ValueError(f"--shard {i}/{n}: expected i/n with 0 <= i < n")
@@ -161,6 +164,28 @@ def run_trial(task: str, spec: PolicySpec, trial: Trial, cameras: bool, out: str
         record["meshcat_html"] = str(path)
     record["policy"] = spec.name
     return record
+
+
+_lockstep_loops: dict = {}
+
+
+def run_trials_lockstep(task: str, spec: PolicySpec, trials: list[Trial], cameras: bool,
+                        time_limit: float | None = None) -> list[dict]:
+    """Trials side by side on len(trials) closed loops of one policy (see `runner.run_lockstep`)."""
+    from lcdp.eval.runner import run_lockstep
+
+    key = (task, spec, cameras)
+    if key not in _lockstep_loops:
+        _lockstep_loops.clear()
+        factory = make_policy_factory(spec, task)
+        _lockstep_loops[key] = (factory, [])
+    factory, loops = _lockstep_loops[key]
+    while len(loops) < len(trials):
+        loops.append(ClosedLoop(task, factory, cameras=cameras))
+    records = run_lockstep(loops[: len(trials)], trials, time_limit=time_limit)
+    for record in records:
+        record["policy"] = spec.name
+    return sorted(records, key=lambda r: r["trial"])
 
 
 def _worker_init() -> None:
@@ -262,14 +287,22 @@ def evaluate(config: EvalConfig, pool: ProcessPoolExecutor | None = None) -> dic
     bar = tqdm(total=len(plan), initial=len(plan) - len(todo), desc=f"eval {config.task} {config.policy.name}",
                unit="trial", disable=not config.progress)
     try:
-        futures = [pool.submit(run_trial, config.task, config.policy, t, cameras, str(out),
-                               t.index < config.videos, t.index < config.meshcat_html, config.time_limit)
-                   for t in todo]
+        futures = []
+        batched = config.batch > 1 and config.policy.kind == "checkpoint"
+        alone = [t for t in todo if not batched or t.index < max(config.videos, config.meshcat_html)]
+        together = [t for t in todo if t not in alone]
+        for t in alone:
+            futures.append(pool.submit(run_trial, config.task, config.policy, t, cameras, str(out),
+                                       t.index < config.videos, t.index < config.meshcat_html, config.time_limit))
+        for k in range(0, len(together), config.batch):
+            futures.append(pool.submit(run_trials_lockstep, config.task, config.policy,
+                                       together[k : k + config.batch], cameras, config.time_limit))
         for future in futures:
-            record = future.result()
-            _append(path, record)
-            records.append(record)
-            bar.update(1)
+            result = future.result()
+            for record in result if isinstance(result, list) else [result]:
+                _append(path, record)
+                records.append(record)
+                bar.update(1)
             bar.set_postfix(success=f"{sum(r['task_success'] for r in records)}/{len(records)}")
     finally:
         bar.close()

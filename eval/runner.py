@@ -6,15 +6,21 @@ Each trial resets the whole context, places the scene's initial condition, reset
 advances the simulator one policy period at a time while the task monitor watches. A trial whose
 simulation raises is recorded as a failure with the reason `simulator_error`; a policy that emits
 a non-finite action ends its trial with `invalid_action`.
+
+`run_lockstep` runs trials on several closed loops at once, advancing them tick by tick together so
+that the denoiser samples every loop that replans at a tick in one batch: on a CPU the batch costs
+little more than a single sample, so evaluation time is then mostly simulation.
 """
 
 from __future__ import annotations
 
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -61,6 +67,17 @@ class ClosedLoop:
         return self._scene_system.GetOutputPort(name).Eval(scene_context)
 
     def run(self, trial: Trial, *, record_frames: bool = False, time_limit: float | None = None) -> dict:
+        episode = self.episode(trial, record_frames=record_frames, time_limit=time_limit)
+        while True:
+            try:
+                next(episode)
+            except StopIteration as finished:
+                return finished.value
+
+    def episode(self, trial: Trial, *, record_frames: bool = False, time_limit: float | None = None):
+        """The trial as a generator: it pauses before every policy tick (the context then holds what the
+        tick will observe) and returns the trial's record. `run` drives it alone; `run_lockstep` drives
+        many at once."""
         started = time.time()
         scene, spec = self.scene, self.scene.spec
         ic = scene.sample_initial_condition(np.random.default_rng(trial.seed), trial.mode)
@@ -89,6 +106,7 @@ class ClosedLoop:
                     frames.append(np.concatenate([rgb(self._scene_output(n)) for n in self.images], axis=1))
                 if monitor.done:
                     break
+                yield
                 steps += 1
                 self.simulator.AdvanceTo(steps * scene.control_period)
                 lowdim["action"].append(np.array(self.policy.GetOutputPort("action").Eval(policy_context)))
@@ -138,3 +156,58 @@ class ClosedLoop:
         if record_frames:
             record["_frames"] = frames
         return record
+
+
+def run_lockstep(loops: list[ClosedLoop], trials: list[Trial], *, time_limit: float | None = None,
+                 on_record=None) -> list[dict]:
+    """Run `trials` on `loops` (diffusion-policy loops sharing one policy), len(loops) at a time.
+
+    A loop that finishes a trial starts the next waiting one. Records come back in the order the
+    trials finish (each is also passed to `on_record` then). A trial's wall_time is the time from its
+    start to its end, shared with the trials that ran beside it.
+    """
+    systems = [loop.policy for loop in loops]
+    for system in systems:
+        if not hasattr(system, "pending_request"):
+            raise TypeError(f"{type(system).__name__} cannot be batched; run its trials one at a time")
+    policy = systems[0].policy
+    if any(system.policy is not policy for system in systems):
+        raise ValueError("lockstep loops must share one policy")
+    waiting = deque(trials)
+    episodes: dict[int, object] = {}
+    records: list[dict] = []
+
+    def advance(i: int) -> None:
+        """Run loop i up to its next tick, starting waiting trials as its trials finish."""
+        while True:
+            if i not in episodes:
+                if not waiting:
+                    return
+                episodes[i] = loops[i].episode(waiting.popleft(), time_limit=time_limit)
+            try:
+                next(episodes[i])
+                return
+            except StopIteration as finished:
+                del episodes[i]
+                records.append(finished.value)
+                if on_record is not None:
+                    on_record(finished.value)
+
+    for i in range(len(loops)):
+        advance(i)
+    while episodes:
+        requests = []
+        for i in episodes:
+            request = systems[i].pending_request(loops[i].policy.GetMyContextFromRoot(loops[i].context))
+            if request is not None:
+                requests.append((i, request))
+        if requests:
+            windows = torch.stack([torch.from_numpy(r["window"]).float() for _, r in requests])
+            noise = torch.stack([r["noise"] for _, r in requests])
+            chunks = policy.predict_from_embeddings(windows, noise=noise,
+                                                    num_inference_steps=systems[0].num_inference_steps)
+            for (i, _), chunk in zip(requests, chunks.detach().cpu().numpy()):
+                systems[i].supply(chunk)
+        for i in list(episodes):
+            advance(i)
+    return records

@@ -16,6 +16,7 @@ Config (YAML):
     train: {arch: [unet_xattn], obs: state, preset: tiny, context: [4, 8, 48], history: [fixed],
             seeds: [0], steps: 2000, batch_size: 64, extra: ["--warmup-steps", "100"]}
     eval: {trials: 200, workers: 2, checkpoints: all}   # or latest
+    jobs: 1   # cells run at once (each trains, then evaluates, in its own processes)
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -67,6 +69,7 @@ class EvalGrid:
     workers: int = 1
     checkpoints: str = "all"  # all | latest
     time_limit: float | None = None
+    batch: int = 1  # trials per worker sampled together (lcdp eval --batch)
     extra: list[str] = field(default_factory=list)
 
 
@@ -77,10 +80,11 @@ class SweepConfig:
     data: DataGrid = field(default_factory=DataGrid)
     train: TrainGrid = field(default_factory=TrainGrid)
     eval: EvalGrid = field(default_factory=EvalGrid)
+    jobs: int = 1
 
     @classmethod
     def from_dict(cls, d: dict) -> "SweepConfig":
-        known = {"task", "out", "data", "train", "eval"}
+        known = {"task", "out", "data", "train", "eval", "jobs"}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown sweep config keys {sorted(unknown)} (known: {sorted(known)})")
@@ -100,7 +104,9 @@ class SweepConfig:
 
         config = cls(task=d["task"], out=str(d["out"]), data=build(DataGrid, d.get("data"), ["n"]),
                      train=build(TrainGrid, d.get("train"), ["arch", "context", "history", "seeds"]),
-                     eval=build(EvalGrid, d.get("eval"), []))
+                     eval=build(EvalGrid, d.get("eval"), []), jobs=int(d.get("jobs", 1)))
+        if config.jobs < 1:
+            raise ValueError("jobs must be at least 1")
         if config.eval.checkpoints not in ("all", "latest"):
             raise ValueError("eval.checkpoints must be `all` or `latest`")
         return config
@@ -166,6 +172,8 @@ def eval_command(config: SweepConfig, cell: Cell) -> list[str]:
            str(e.workers), "--out", str(folder / "eval"), "--quiet", "--resume"]
     if e.time_limit:
         cmd += ["--time-limit", str(e.time_limit)]
+    if e.batch > 1:
+        cmd += ["--batch", str(e.batch)]
     return cmd + [str(x) for x in e.extra]
 
 
@@ -245,20 +253,26 @@ def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
     skipped = len(cells(config)) - len(todo)
     if progress and skipped:
         print(f"sweep: {skipped} finished cells skipped", flush=True)
-    for i, cell in enumerate(todo):
+
+    def run_cell(i: int, cell: Cell) -> None:
+        tag = f"sweep: cell {i + 1}/{len(todo)} {cell.name}"
         if progress:
-            print(f"sweep: cell {i + 1}/{len(todo)} {cell.name}: training", flush=True)
+            print(f"{tag}: training", flush=True)
         folder = out / "cells" / cell.name
         train_cmd = train_command(config, cell)
         if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
             train_cmd.append("--resume")
         _run(train_cmd, folder / "log.txt")
         if progress:
-            print(f"sweep: cell {i + 1}/{len(todo)} {cell.name}: evaluating", flush=True)
+            print(f"{tag}: evaluating", flush=True)
         _run(eval_command(config, cell), folder / "log.txt")
         if progress:
             r = cell_result(config, cell)
-            print(f"sweep: {cell.name}: task success {format_rate(r['metrics']['task_success'])}", flush=True)
+            print(f"{tag}: task success {format_rate(r['metrics']['task_success'])}", flush=True)
+
+    with ThreadPoolExecutor(config.jobs) as pool:
+        for future in [pool.submit(run_cell, i, cell) for i, cell in enumerate(todo)]:
+            future.result()
     return collect(config, time.time() - started)
 
 

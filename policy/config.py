@@ -33,6 +33,7 @@ ARCHS = ("unet_film", "unet_xattn", "dit")
 PRESETS = ("paper", "tiny")
 OBS_TYPES = ("image", "state")
 HISTORIES = ("fixed", "random_sprinkle", "progressive")
+PREDICTION_TYPES = ("epsilon", "sample")
 MAX_CONTEXT = 128  # the paper goes to 92; leave head room
 
 # Task dimensions for `lcdp train --dry-run` without a dataset. Training always reads the dims from
@@ -137,6 +138,9 @@ class PolicyConfig:
     num_train_timesteps: int = 100
     num_inference_steps: int = 10
     beta_schedule: str = "squaredcos_cap_v2"
+    # what the denoiser predicts: the noise (Diffusion Policy's and the paper's choice) or the clean
+    # chunk ("sample"), which a small model on a short training budget learns faster
+    prediction_type: str = "epsilon"
     n_action_steps: int = 8
 
     def resolved(self) -> "PolicyConfig":
@@ -189,6 +193,8 @@ class PolicyConfig:
             raise ConfigError(f"crop_shape must be [H, W] with H, W >= 8, got {self.crop_shape}")
         if self.num_inference_steps < 1 or self.num_train_timesteps < self.num_inference_steps:
             raise ConfigError("need 1 <= num_inference_steps <= num_train_timesteps")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise ConfigError(f"prediction_type {self.prediction_type!r} is not one of {PREDICTION_TYPES}")
         if self.n_action_steps < 1:
             raise ConfigError("n_action_steps must be >= 1")
 

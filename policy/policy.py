@@ -107,7 +107,7 @@ class DiffusionPolicy(nn.Module):
         self.normalizer = Normalizer(norm_dims)
         self.denoiser = build_denoiser(cfg, self.action_dim, self.frame_dim)
         sched = dict(num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule,
-                     clip_sample=True, prediction_type="epsilon")
+                     clip_sample=True, prediction_type=cfg.prediction_type)
         self.train_scheduler = DDPMScheduler(**sched, variance_type="fixed_small")
         self.sample_scheduler = DDIMScheduler(**sched, set_alpha_to_one=True, steps_offset=0)
 
@@ -206,7 +206,8 @@ class DiffusionPolicy(nn.Module):
         x0 = self.normalizer.normalize("action", action)
         noisy = self.train_scheduler.add_noise(x0, noise, timesteps)
         pred = self.denoise(noisy, timesteps, frames, int(batch["past"]))
-        return torch.mean((pred - noise) ** 2)
+        target = noise if self.cfg.prediction_type == "epsilon" else x0
+        return torch.mean((pred - target) ** 2)
 
     def forward(self, batch, noise, timesteps):  # DDP wraps forward: training loss
         return self.compute_loss(batch, noise, timesteps)

@@ -15,6 +15,11 @@ At each tick the new frame is encoded and pushed; every `n_action_steps` ticks t
 last m embeddings (m = the run's context; at an episode start the oldest frame is repeated, as
 training padded episode starts) and its chunk refills the queue. A 13-wide action leaves with its
 rotation projected onto the nearest rotation matrix.
+
+Batched evaluation (`eval/runner.py`, many closed loops in lockstep) asks each system, before the
+tick, for the denoiser input it is about to need (`pending_request`), samples all of them in one
+batch, and hands each its chunk back (`supply`); the update then uses the supplied chunk instead of
+sampling. The initial noise still comes from each trial's own generator.
 """
 
 from __future__ import annotations
@@ -71,6 +76,7 @@ class DiffusionPolicySystem(LeafSystem):
         self.obs_keys = list(policy.obs_keys())
         self.chunk_start = start
         self.encoded_frames = 0  # diagnostics only (counts encoder calls in this process)
+        self._supplied = None  # what pending_request prepared for the next tick (batched evaluation)
 
         self._inputs = {}
         for key in self.obs_keys:
@@ -92,6 +98,7 @@ class DiffusionPolicySystem(LeafSystem):
     # ---- per trial ------------------------------------------------------------------------------
     def reset_trial(self, context, *, seed: int, initial_condition=None, initial_action=None) -> None:
         """Fresh episode: empty buffers, noise seeded by `seed`; hold `initial_action` until the first tick."""
+        self._supplied = None
         context.get_mutable_discrete_state(self._count).SetFromVector([0.0])
         queue = np.zeros(self.n_action_steps * self.action_dim + 1)
         queue[-1] = self.n_action_steps  # empty: replan at the first tick
@@ -125,11 +132,40 @@ class DiffusionPolicySystem(LeafSystem):
     def _generator(self, seed: int, replan: int) -> torch.Generator:
         return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(replan)) % (2**63))
 
+    def _encode(self, context) -> np.ndarray:
+        self.encoded_frames += 1
+        return self.policy.encode_frame(self._read_frame(context)).detach().cpu().numpy().reshape(-1)
+
+    def pending_request(self, context) -> dict | None:
+        """What the next tick will sample, if it replans: window (m x D), its initial noise, and the frame's
+        embedding. None when the next tick only takes a queued action (or samples K chunks to verify)."""
+        queue = context.get_discrete_state(self._queue).get_value()
+        if self.verify > 1 or int(queue[-1]) < self.n_action_steps:
+            return None
+        count = self.frames_seen(context)
+        embedding = self._encode(context)
+        ring = context.get_discrete_state(self._ring).get_value().copy()
+        slot = count % RING_CAPACITY
+        ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
+        window = self._window_from(ring, count + 1)
+        trial = context.get_discrete_state(self._trial).get_value()
+        shape = (self.policy.chunk_length(self.context_length), self.action_dim)
+        noise = torch.randn(shape, generator=self._generator(int(trial[0]), int(trial[1])))
+        self._supplied = {"count": count, "embedding": embedding}
+        return {"window": window, "noise": noise}
+
+    def supply(self, chunk: np.ndarray) -> None:
+        """The chunk sampled (elsewhere, in a batch) for the request `pending_request` just returned."""
+        self._supplied["chunk"] = np.asarray(chunk)
+
     def _update(self, context, state) -> None:
         a = self.action_dim
         count = self.frames_seen(context)
-        embedding = self.policy.encode_frame(self._read_frame(context)).detach().cpu().numpy().reshape(-1)
-        self.encoded_frames += 1
+        supplied = self._supplied
+        self._supplied = None
+        if supplied is not None and supplied["count"] != count:
+            supplied = None
+        embedding = supplied["embedding"] if supplied is not None else self._encode(context)
         ring = state.get_mutable_discrete_state(self._ring).get_mutable_value()
         slot = count % RING_CAPACITY
         ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
@@ -139,8 +175,11 @@ class DiffusionPolicySystem(LeafSystem):
         queue = state.get_mutable_discrete_state(self._queue).get_mutable_value()
         trial = state.get_mutable_discrete_state(self._trial).get_mutable_value()
         if int(queue[-1]) >= self.n_action_steps:
-            window = torch.from_numpy(self._window_from(ring, count)).float()
-            chunk = self._sample(window, context, int(trial[0]), int(trial[1]), count)
+            if supplied is not None and "chunk" in supplied:
+                chunk = supplied["chunk"]
+            else:
+                window = torch.from_numpy(self._window_from(ring, count)).float()
+                chunk = self._sample(window, context, int(trial[0]), int(trial[1]), count)
             trial[1] += 1
             steps = chunk[self.chunk_start : self.chunk_start + self.n_action_steps]
             queue[:-1] = steps.reshape(-1)

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .config import ARCHS, HISTORIES, OBS_TYPES, PRESETS, TASK_DIMS, DEFAULT_CAMERAS, DEFAULT_IMAGE_SHAPE, \
+from .config import ARCHS, HISTORIES, OBS_TYPES, PREDICTION_TYPES, PRESETS, TASK_DIMS, DEFAULT_CAMERAS, DEFAULT_IMAGE_SHAPE, \
     ConfigError, RunConfig
 
 # flag -> (section, field)
@@ -51,7 +51,7 @@ _FLAG_FIELDS = {
     "sprinkle_p": ("train", "sprinkle_p"), "val_windows": ("train", "val_windows"),
     "action_val_windows": ("train", "action_val_windows"), "num_inference_steps": ("policy", "num_inference_steps"),
     "embedding_cache": ("train", "embedding_cache"), "weight_decay": ("train", "weight_decay"),
-    "grad_clip": ("train", "grad_clip"),
+    "grad_clip": ("train", "grad_clip"), "prediction": ("policy", "prediction_type"),
 }
 
 
@@ -78,6 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     a("--val-windows", type=int)
     a("--action-val-windows", type=int)
     a("--num-inference-steps", type=int, help="DDIM steps at inference (10)")
+    a("--prediction", choices=PREDICTION_TYPES, help="denoiser target: epsilon (the paper's) or sample (the clean chunk)")
     a("--log-every", type=int)
     a("--workers", type=int, help="background threads loading batches")
     a("--device", help="auto | cpu | cuda | cuda:N")

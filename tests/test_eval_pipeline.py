@@ -149,3 +149,24 @@ def test_expert_through_the_evaluator_succeeds(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["metrics"]["task_success"]["k"] == 2
     assert summary["per_mode"]["left"]["task_success"]["k"] == summary["per_mode"]["right"]["task_success"]["k"] == 1
+
+
+def test_lockstep_trials_match_trials_run_one_at_a_time(run_dir):
+    """Batched evaluation changes speed, not results: each trial keeps its own noise and its own loop."""
+    from lcdp.eval.evaluate import PolicySpec, make_policy_factory, run_trial
+    from lcdp.eval.runner import DEFAULT_TRIAL_SEED, ClosedLoop, run_lockstep, trial_plan
+
+    spec = PolicySpec("checkpoint", str(run_dir / "checkpoints" / "latest"))
+    trials = trial_plan(("left", "right"), 3, DEFAULT_TRIAL_SEED)
+    alone = [run_trial("push-return", spec, t, False, "", False, False, 2.5) for t in trials]
+    factory = make_policy_factory(spec, "push-return")
+    loops = [ClosedLoop("push-return", factory, cameras=False) for _ in range(2)]
+    calls = []
+    predict = loops[0].policy.policy.predict_from_embeddings
+    loops[0].policy.policy.predict_from_embeddings = lambda w, **kw: calls.append(len(w)) or predict(w, **kw)
+    together = sorted(run_lockstep(loops, trials, time_limit=2.5), key=lambda r: r["trial"])
+    assert max(calls) == 2  # two loops sampled in one call
+    assert [r["trial"] for r in together] == [0, 1, 2]  # the third trial ran when a loop came free
+    for a, b in zip(alone, together):
+        assert a["sim_time"] == b["sim_time"] and a["events"] == b["events"] and a["mode"] == b["mode"]
+        np.testing.assert_allclose(a["final_state"], b["final_state"], atol=1e-4)
