@@ -20,6 +20,8 @@ from lcdp.eval.metrics import format_rate
 from lcdp.eval.sweep import DataGrid, EvalGrid, SweepConfig, TrainGrid, dataset_path, run_sweep
 
 SHORT_CONTEXT = 4
+DEFAULT_STEPS = 800
+TIME_LIMIT = 30.0
 
 
 def long_context_for(gap: int) -> int:
@@ -44,23 +46,34 @@ def measured_gap(path: Path) -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="runs/quickstart")
     parser.add_argument("--trials", type=int, default=100, help="trials per policy (half per side); 200: the full protocol")
-    parser.add_argument("--steps", type=int, default=3000, help="training steps per policy")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps per policy")
+    parser.add_argument("--batch-size", type=int, default=64)
+    parser.add_argument("--time-limit", type=float, default=TIME_LIMIT,
+                        help="seconds per trial (the scripted demos take 13-16 s)")
+    parser.add_argument("--workers", type=int, default=2, help="processes per stage (the two policies train side by side)")
     parser.add_argument("--n", type=int, default=24, help="scripted demos")
+
+
+def quickstart_config(args: argparse.Namespace) -> SweepConfig:
+    """The built-in sweep: both cells train at once (one core each), then evaluate with batched trials."""
+    return SweepConfig(
+        task="grasp-return",
+        out=str(args.out),
+        data=DataGrid(n=[args.n], seed=0, images=False, workers=args.workers),
+        train=TrainGrid(arch=["unet_xattn"], obs="state", preset="tiny", context=[SHORT_CONTEXT], history=["fixed"],
+                        seeds=[0], steps=args.steps, batch_size=args.batch_size,
+                        extra=["--lr", "1e-3", "--warmup-steps", str(min(100, args.steps // 5)), "--prediction", "sample",
+                               "--val-every", str(max(1, args.steps // 2)), "--threads", "1"]),
+        eval=EvalGrid(trials=args.trials, workers=args.workers, checkpoints="latest", time_limit=args.time_limit,
+                      batch=max(1, math.ceil(args.trials / (2 * args.workers)))),
+        jobs=2,
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     started = time.time()
     out = Path(args.out)
-    config = SweepConfig(
-        task="grasp-return",
-        out=str(out),
-        data=DataGrid(n=[args.n], seed=0, images=False, workers=args.workers),
-        train=TrainGrid(arch=["unet_xattn"], obs="state", preset="tiny", context=[SHORT_CONTEXT], history=["fixed"],
-                        seeds=[0], steps=args.steps, batch_size=64,
-                        extra=["--warmup-steps", "200", "--val-every", str(max(100, args.steps // 4)), "--threads", "1"]),
-        eval=EvalGrid(trials=args.trials, workers=args.workers, checkpoints="latest"),
-    )
+    config = quickstart_config(args)
     print(f"quickstart: {args.n} scripted grasp-and-return demos -> {dataset_path(config, args.n)}", flush=True)
     from lcdp.eval.sweep import _run, datagen_command
 

@@ -141,6 +141,8 @@ class PolicyConfig:
     # what the denoiser predicts: the noise (Diffusion Policy's and the paper's choice) or the clean
     # chunk ("sample"), which a small model on a short training budget learns faster
     prediction_type: str = "epsilon"
+    # normalisation: half-range floor (see policy.Normalizer); 0 is plain min-max
+    norm_min_half: float = 0.05
     n_action_steps: int = 8
 
     def resolved(self) -> "PolicyConfig":
@@ -193,6 +195,8 @@ class PolicyConfig:
             raise ConfigError(f"crop_shape must be [H, W] with H, W >= 8, got {self.crop_shape}")
         if self.num_inference_steps < 1 or self.num_train_timesteps < self.num_inference_steps:
             raise ConfigError("need 1 <= num_inference_steps <= num_train_timesteps")
+        if self.norm_min_half < 0:
+            raise ConfigError(f"norm_min_half must be >= 0, got {self.norm_min_half}")
         if self.prediction_type not in PREDICTION_TYPES:
             raise ConfigError(f"prediction_type {self.prediction_type!r} is not one of {PREDICTION_TYPES}")
         if self.n_action_steps < 1:
@@ -299,4 +303,5 @@ def _build(cls, values: dict, source: str):
 
 
 def policy_config_from_dict(d: dict, source: str = "checkpoint") -> PolicyConfig:
-    return _build(PolicyConfig, d, source)
+    """A stored policy config. Checkpoints written before the normaliser had a floor keep plain min-max."""
+    return _build(PolicyConfig, {"norm_min_half": 0.0, **d}, source)

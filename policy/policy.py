@@ -30,10 +30,17 @@ LOWDIM = ("proprio", "state", "action")
 
 
 class Normalizer(nn.Module):
-    """Min-max to [-1, 1] per dimension. Dimensions with (almost) zero range map to 0 at their value."""
+    """Min-max to [-1, 1] per dimension, but no dimension is stretched by more than 1 / min_half.
 
-    def __init__(self, dims: Mapping[str, int]):
+    The floor matters for nearly constant dimensions, such as the tilt entries of a top-down gripper's
+    rotation matrix (a few mrad of wobble in the demos): plain min-max would blow that wobble up to the
+    full [-1, 1] range, so the denoiser would spend its capacity on noise and a closed loop that tilts
+    a little more than the demos would feed it values far outside anything it was trained on.
+    """
+
+    def __init__(self, dims: Mapping[str, int], min_half: float = 0.0):
         super().__init__()
+        self.min_half = float(min_half)
         self.keys = [k for k in LOWDIM if dims.get(k)]
         for k in self.keys:
             self.register_buffer(f"{k}_min", torch.zeros(dims[k]))
@@ -50,6 +57,8 @@ class Normalizer(nn.Module):
         rng = hi - lo
         flat = rng < 1e-6
         half = torch.where(flat, torch.ones_like(rng), rng / 2.0)
+        if self.min_half > 0:
+            half = torch.clamp(torch.where(flat, torch.zeros_like(rng), half), min=self.min_half)
         center = torch.where(flat, lo, (hi + lo) / 2.0)
         return center, half
 
@@ -104,7 +113,7 @@ class DiffusionPolicy(nn.Module):
             self.crop = tuple(cfg.crop_shape) if cfg.crop_shape else (round(h * 7 / 8), round(w * 7 / 8))
             if self.crop[0] > h or self.crop[1] > w:
                 raise ValueError(f"crop {self.crop} is larger than the images {h}x{w}")
-        self.normalizer = Normalizer(norm_dims)
+        self.normalizer = Normalizer(norm_dims, cfg.norm_min_half)
         self.denoiser = build_denoiser(cfg, self.action_dim, self.frame_dim)
         sched = dict(num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule,
                      clip_sample=True, prediction_type=cfg.prediction_type)

@@ -57,3 +57,20 @@ def test_encode_frame_shapes_and_state_policy():
         policy.encode_frame({"proprio": np.zeros(2, np.float32)})
     out = policy.predict_action({k: np.stack([v, v]) for k, v in obs.items()}, generator=torch.Generator().manual_seed(0))
     assert out.shape == (16, 2) and torch.isfinite(out).all()
+
+
+def test_normaliser_does_not_blow_up_nearly_constant_dimensions():
+    """A rotation entry that wobbles by 4 mrad in the demos must not span [-1, 1]: a closed loop that
+    tilts by 2 cm/m more would otherwise hand the denoiser values around +-10."""
+    from lcdp.policy.policy import Normalizer
+
+    lo, hi = np.array([0.0, -1.0, 0.3]), np.array([0.5, -0.996, 0.3])  # position, tilt entry, constant
+    plain, floored = Normalizer({"action": 3}), Normalizer({"action": 3}, min_half=0.05)
+    for n in (plain, floored):
+        n.fit({"action": (lo, hi)})
+    tilted = torch.tensor([[0.5, -0.976, 0.3]])
+    assert abs(float(plain.normalize("action", tilted)[0, 1])) > 5
+    out = floored.normalize("action", tilted)[0]
+    assert float(out[0]) == pytest.approx(1.0) and abs(float(out[1])) < 0.5 and float(out[2]) == 0.0
+    back = floored.unnormalize("action", floored.normalize("action", tilted))
+    torch.testing.assert_close(back, tilted.float())

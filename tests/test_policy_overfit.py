@@ -38,15 +38,17 @@ def _sample_mse(policy, batch, seed=0):
     return float(torch.mean((pred - target) ** 2))
 
 
-CASES = [("dit", "state", 300), ("unet_film", "state", 250)]
+CASES = [("dit", "state", 300, "epsilon"), ("unet_film", "state", 250, "epsilon"),
+         ("unet_xattn", "state", 250, "sample")]
 if os.environ.get("LCDP_SLOW_TESTS"):  # image policies need more steps to learn their encoder
-    CASES += [("dit", "image", 1500)]
+    CASES += [("dit", "image", 1500, "epsilon")]
 
 
-@pytest.mark.parametrize("arch,obs,steps", CASES)
-def test_tiny_model_overfits_a_few_windows(dataset, arch, obs, steps):
+@pytest.mark.parametrize("arch,obs,steps,prediction", CASES)
+def test_tiny_model_overfits_a_few_windows(dataset, arch, obs, steps, prediction):
     torch.manual_seed(0)
-    policy = DiffusionPolicy(PolicyConfig(arch=arch, obs=obs, context=2), task_spec_from_attrs(dataset.attrs))
+    policy = DiffusionPolicy(PolicyConfig(arch=arch, obs=obs, context=2, prediction_type=prediction),
+                             task_spec_from_attrs(dataset.attrs))
     eps = list(range(dataset.n_episodes))
     policy.normalizer.fit(lowdim_stats(dataset, eps, policy.normalizer.keys))
     src = WindowSource(dataset, eps, policy.obs_keys(), policy.cfg.past_horizon, getattr(policy, "crop", None))

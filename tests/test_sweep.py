@@ -20,7 +20,8 @@ def _config(out):
         "data": {"n": [2], "seed": 0, "images": False},
         "train": {"arch": ["unet_xattn"], "obs": "state", "preset": "tiny", "context": [2, 4], "steps": 20,
                   "batch_size": 8, "extra": ["--warmup-steps", "5", "--val-every", "10", "--threads", "1"]},
-        "eval": {"trials": 2, "checkpoints": "latest", "time_limit": 1.5},
+        "eval": {"trials": 2, "checkpoints": "latest", "time_limit": 1.5, "batch": 2},
+        "jobs": 2,  # both cells at once; the printed commands run them one after the other
     }
 
 
