@@ -78,6 +78,7 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
     successes: Counter = Counter()
     failures: list[dict] = []
     gaps: list[int] = []
+    side_gaps: list[int] = []
     contact_offsets: list[float] = []
     total = sum(need.values())
     bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
@@ -108,6 +109,8 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
                     successes[mode] += 1
                     need[mode] -= 1
                     gaps.append(episode.info["memory_gap"])
+                    if "memory_gap_side" in episode.info:
+                        side_gaps.append(episode.info["memory_gap_side"])
                     if "contact_offset" in episode.info:
                         contact_offsets.append(_offset_mm(episode.info["contact_offset"]))
                     writer.add_episode(
@@ -141,6 +144,7 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
         "frames": ds.n_frames,
         "bytes_on_disk": ds.nbytes_on_disk(),
         "memory_gap": summarize(gaps) if gaps else None,
+        "memory_gap_side": summarize(side_gaps) if side_gaps else None,
         "contact_offset_mm": ({"mean": float(np.mean(contact_offsets)), "median": float(np.median(contact_offsets)),
                                "n": len(contact_offsets)} if contact_offsets else None),
         "seconds": round(time.time() - started, 1),
@@ -167,6 +171,10 @@ def print_summary(summary: dict) -> None:
     if summary["memory_gap"]:
         g = summary["memory_gap"]
         print(f"  memory gap G (frames): min {g['min']}, mean {g['mean']:.1f}, max {g['max']} over {g['n']} demos")
+    if summary.get("memory_gap_side"):
+        g = summary["memory_gap_side"]
+        print(f"  side gap (last frame showing the side -> first action that depends on it): min {g['min']}, "
+              f"mean {g['mean']:.1f}, max {g['max']} frames")
     if summary.get("contact_offset_mm"):
         c = summary["contact_offset_mm"]
         print(f"  finger contact offset from the brick center: mean {c['mean']:.2f} mm, median {c['median']:.2f} mm")

@@ -556,12 +556,15 @@ def first_contact_offset(scene: GraspScene, frames: dict, margin: float = 0.002)
 
 
 def side_dependent_gap(scene: GraspScene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> int | None:
-    """The memory gap that matters for this task, in frames: from the last frame off neutral before
-    the final rest there (as in `memory_gap`) to the first action after it that carries the brick
+    """The memory gap that matters for this task, in frames: from the last observation that shows the
+    side (the last frame before the final rest at neutral in which the brick moved sideways, i.e.
+    the end of the carry to the center) to the first action after the rest that carries the brick
     sideways (commanded opening below `closed` and the commanded y moving by more than `move` from
     the previous action): the carry back to a mat, the first action that depends on the side.
-    Longer than `memory_gap`'s G, which ends at the first action off neutral (here the
-    side-independent grasp at the center)."""
+
+    Everything in between is side-independent by construction (lowering at the center, release,
+    retreat, the move to neutral, the rest, the re-grasp at the center), so this is much longer than
+    `memory_gap`'s G, which spans the rest alone."""
     robot, command, neutral = scene.robot_and_command(frames)
     off_r = np.linalg.norm(robot - neutral, axis=1) > 1e-3
     off_c = np.linalg.norm(command - neutral, axis=1) > 1e-3
@@ -571,10 +574,12 @@ def side_dependent_gap(scene: GraspScene, frames: dict, closed: float = 0.02, mo
     start = end = int(rest[-1])
     while start > 0 and not off_r[start - 1] and not off_c[start - 1]:
         start -= 1
-    before = np.flatnonzero(off_r[:start])
+    brick_xy = frames["state"][:, :2].astype(float)
+    slid = np.linalg.norm(np.diff(brick_xy, axis=0), axis=1) > move  # slid[i]: the brick moved from i to i + 1
+    shown = np.flatnonzero(slid[:start]) + 1
     t = np.arange(len(command))
     sideways = (t > end + 1) & (command[:, 12] < closed) & (np.abs(command[:, 1] - np.roll(command[:, 1], 1)) > move)
     side = np.flatnonzero(sideways)
-    if len(before) == 0 or len(side) == 0:
+    if len(shown) == 0 or len(side) == 0:
         return None
-    return int(side[0]) - int(before[-1])
+    return int(side[0]) - int(shown[-1])

@@ -57,6 +57,7 @@ class TrainGrid:
     context: list[int] = field(default_factory=lambda: [4])
     history: list[str] = field(default_factory=lambda: ["fixed"])
     min_context: int | None = None
+    past: str = "full"  # or short:K: past actions predicted, capped at K (cells with T_o <= K predict all T_o)
     seeds: list[int] = field(default_factory=lambda: [0])
     steps: int = 2000
     batch_size: int = 64
@@ -159,6 +160,11 @@ def train_command(config: SweepConfig, cell: Cell) -> list[str]:
     cmd = ["train", "--data", str(dataset_path(config, cell.data)), "--arch", cell.arch, "--preset", t.preset,
            "--obs", cell.obs, "--context", str(cell.context), "--history", cell.history, "--steps", str(t.steps),
            "--batch-size", str(t.batch_size), "--seed", str(cell.seed), "--out", str(folder / "train")]
+    if t.past != "full":
+        k = int(t.past.split(":", 1)[1]) if t.past.startswith("short:") else None
+        if k is None:
+            raise ValueError(f"train.past {t.past!r}: expected 'full' or 'short:K'")
+        cmd += ["--past", "full" if cell.context <= k else t.past]
     if cell.history != "fixed" and t.min_context is not None:
         cmd += ["--min-context", str(t.min_context)]
     return cmd + [str(x) for x in t.extra]

@@ -101,10 +101,19 @@ def test_same_seed_same_demo_and_it_succeeds():
     assert a.initial_condition == b.initial_condition
     c = run_episode(env, expert, seed=12, mode="right", max_steps=5)
     assert not np.array_equal(c.frames["state"][0], a.frames["state"][0])
-    # The memory gaps (SPEC §3): the neutral rest, and the gap until the first side-dependent action.
+    # The memory gaps (SPEC §3): the neutral rest, and the gap from the last frame that shows the side
+    # (the brick's last sideways motion, on its way to the center) to the first side-dependent action
+    # (the carry back). The second spans lowering, release, retreat, rest and re-grasp: longer than
+    # 48 frames, the paper's longest grasp-and-return context, and within the 92-frame maximum.
     G = memory_gap(*env.scene.robot_and_command(a.frames))
     info = env.scene.episode_info(a.frames)
-    assert 8 < G < info["memory_gap_side"] < 48
+    assert 8 < G < 48 < info["memory_gap_side"] < 92
+    # Independently, from the brick alone: it slides sideways in two bursts (to the center; the
+    # re-grasp's squeeze, then the carry back); the side gap is about the still time between them.
+    moved = np.flatnonzero(np.linalg.norm(np.diff(a.frames["state"][:, :2], axis=0), axis=1) > 5e-4)
+    split = int(np.argmax(np.diff(moved)))
+    still = int(moved[split + 1]) - int(moved[split])
+    assert abs(info["memory_gap_side"] - still) <= 5
     assert info["contact_offset"] < 0.005
     # The action layout: 13 wide, rotations orthonormal.
     R = a.frames["action"][:, 3:12].reshape(-1, 3, 3).astype(float)

@@ -53,3 +53,18 @@ def test_two_cell_sweep_skips_finished_cells_and_matches_its_printed_commands(tm
                                                                "trials.jsonl").read_text().splitlines()]
                  for run in ("a", "b")]
         assert final[0] == final[1]
+
+
+def test_example_grids_load_and_expand():
+    """The shipped grids (eval/sweeps/*.yaml) parse, and each expands to datagen + one line per cell."""
+    from pathlib import Path
+
+    from lcdp.eval.sweep import SweepConfig, cells, print_commands
+
+    grids = sorted((Path(__file__).resolve().parents[1] / "eval" / "sweeps").glob("*.yaml"))
+    assert len(grids) >= 4
+    for path in grids:
+        config = SweepConfig.load(path)
+        lines = print_commands(config)
+        assert len(lines) == len(config.data.n) + len(cells(config)), path.name
+        assert all(" --context " in line and "; lcdp eval " in line for line in lines[len(config.data.n):])
