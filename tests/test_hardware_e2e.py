@@ -136,12 +136,16 @@ def test_lost_status_holds_last_measured_position():
         assert "holding the last measured position" in line
         assert timeout - 0.06 <= delay <= timeout + 0.5, delay  # (0.06: WSG status is 20 Hz)
         time.sleep(0.5)
-        last_measured = listener.status[-1][1]  # (the robot's last words may land just after the kill)
-        assert listener.status[-1][0] < killed + 0.1
+        assert listener.status[-1][0] < killed + 0.1  # (the robot's last words may land just after the kill)
         after = [q for t, q in listener.commands if t > held_at + 0.05]
         assert len(after) > 20  # deploy keeps commanding...
-        for q in after:  # ...the last measured position, not the policy's
-            np.testing.assert_allclose(q, last_measured, atol=1e-9)
+        for q in after:  # ...one position, unchanged...
+            np.testing.assert_allclose(q, after[0], atol=1e-9)
+        # ...and that position is one the robot reported just before it died, not the policy's. (Not
+        # necessarily the very last status this test heard: on a loaded machine the deploy process can
+        # miss the final UDP datagram or two, and holds the last one it did get.)
+        final = [q for t, q in listener.status if t > killed - 0.1]
+        assert final and min(np.abs(after[0] - q).max() for q in final) < 1e-9
         moving = [q for t, q in listener.commands if killed - 2.0 < t < killed]
         assert np.abs(moving[-1] - moving[0]).max() > 0.01  # it was moving when the status stopped
         deploy.signal(signal.SIGINT)
