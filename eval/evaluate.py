@@ -289,8 +289,9 @@ def evaluate(config: EvalConfig, pool: ProcessPoolExecutor | None = None) -> dic
     try:
         futures = []
         batched = config.batch > 1 and config.policy.kind == "checkpoint"
-        alone = [t for t in todo if not batched or t.index < max(config.videos, config.meshcat_html)]
-        together = [t for t in todo if t not in alone]
+        recorded = max(config.videos, config.meshcat_html)  # trials with videos run one at a time
+        alone = [t for t in todo if not batched or t.index < recorded]
+        together = [t for t in todo if batched and t.index >= recorded]
         for t in alone:
             futures.append(pool.submit(run_trial, config.task, config.policy, t, cameras, str(out),
                                        t.index < config.videos, t.index < config.meshcat_html, config.time_limit))

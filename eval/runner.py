@@ -158,12 +158,11 @@ class ClosedLoop:
         return record
 
 
-def run_lockstep(loops: list[ClosedLoop], trials: list[Trial], *, time_limit: float | None = None,
-                 on_record=None) -> list[dict]:
+def run_lockstep(loops: list[ClosedLoop], trials: list[Trial], *, time_limit: float | None = None) -> list[dict]:
     """Run `trials` on `loops` (diffusion-policy loops sharing one policy), len(loops) at a time.
 
     A loop that finishes a trial starts the next waiting one. Records come back in the order the
-    trials finish (each is also passed to `on_record` then). A trial's wall_time is the time from its
+    trials finish. A trial's wall_time is the time from its
     start to its end, shared with the trials that ran beside it.
     """
     systems = [loop.policy for loop in loops]
@@ -190,8 +189,6 @@ def run_lockstep(loops: list[ClosedLoop], trials: list[Trial], *, time_limit: fl
             except StopIteration as finished:
                 del episodes[i]
                 records.append(finished.value)
-                if on_record is not None:
-                    on_record(finished.value)
 
     for i in range(len(loops)):
         advance(i)

@@ -35,6 +35,7 @@ from pathlib import Path
 import yaml
 
 from lcdp.eval.metrics import format_rate
+from lcdp.policy.config import MAX_CONTEXT, parse_past
 
 
 def _as_list(value) -> list:
@@ -161,9 +162,7 @@ def train_command(config: SweepConfig, cell: Cell) -> list[str]:
            "--obs", cell.obs, "--context", str(cell.context), "--history", cell.history, "--steps", str(t.steps),
            "--batch-size", str(t.batch_size), "--seed", str(cell.seed), "--out", str(folder / "train")]
     if t.past != "full":
-        k = int(t.past.split(":", 1)[1]) if t.past.startswith("short:") else None
-        if k is None:
-            raise ValueError(f"train.past {t.past!r}: expected 'full' or 'short:K'")
+        k = parse_past(t.past, MAX_CONTEXT)
         cmd += ["--past", "full" if cell.context <= k else t.past]
     if cell.history != "fixed" and t.min_context is not None:
         cmd += ["--min-context", str(t.min_context)]

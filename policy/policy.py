@@ -56,9 +56,10 @@ class Normalizer(nn.Module):
         lo, hi = getattr(self, f"{k}_min"), getattr(self, f"{k}_max")
         rng = hi - lo
         flat = rng < 1e-6
-        half = torch.where(flat, torch.ones_like(rng), rng / 2.0)
         if self.min_half > 0:
-            half = torch.clamp(torch.where(flat, torch.zeros_like(rng), half), min=self.min_half)
+            half = torch.clamp(rng / 2.0, min=self.min_half)
+        else:
+            half = torch.where(flat, torch.ones_like(rng), rng / 2.0)
         center = torch.where(flat, lo, (hi + lo) / 2.0)
         return center, half
 
