@@ -26,15 +26,10 @@ _worker_state: dict = {}
 
 
 def make_expert(task: str, scene):
-    if task == "push-return":
-        from lcdp.datagen.push_expert import PushReturnExpert
+    """The task's scripted expert for `scene` (the registry names it)."""
+    import lcdp.envs
 
-        return PushReturnExpert(scene)
-    if task == "grasp-return":
-        from lcdp.datagen.grasp_expert import GraspReturnExpert
-
-        return GraspReturnExpert(scene)
-    raise ValueError(f"no scripted expert for task {task!r} (experts exist for push-return, grasp-return)")
+    return lcdp.envs.get_task(task).make_expert(scene)
 
 
 def _init_worker(task: str, images: bool) -> None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from lcdp.envs.monitor import episode_outcome
 from lcdp.envs.scene import rgb
 
 
@@ -98,16 +99,10 @@ class Env:
         return obs
 
     def _info(self) -> dict:
-        timeout = self.time >= self.spec.time_limit - 1e-9
-        reason = self.monitor.failure_reason
-        if reason is None and timeout and not self.monitor.task_success:
-            reason = "timeout"
         return {
             "t": self.time,
             "step": self._step,
             "mode": self.initial_condition.mode,
-            "done": bool(self.monitor.done or timeout),
-            "failure_reason": reason,
             "clipped_actions": self._clipped,
-            **self.monitor.outcome(),
+            **episode_outcome(self.monitor, self.time, self.spec.time_limit),
         }

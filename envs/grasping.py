@@ -339,8 +339,9 @@ class GraspInitialCondition:
 class GraspScene:
     """The grasp-and-return scene: its diagram, its task constants and its task logic."""
 
-    def __init__(self, scenario_name: str = "grasp_return", *, cameras: bool = True, meshcat=None):
-        scenario, task = load_scenario(scenario_name)
+    def __init__(self, scenario_path="grasp_return", *, name: str | None = None, cameras: bool = True,
+                 meshcat=None):
+        scenario, task, packages = load_scenario(scenario_path)
         self.scenario: Scenario = scenario
         self.params = task
         self.control_period = 1.0 / float(task["control_rate"])
@@ -349,7 +350,7 @@ class GraspScene:
         self.home_width = float(task["wsg_home_opening"])
         self.width_range = tuple(float(v) for v in task["wsg_opening_range"])
         self.spec = TaskSpec(
-            name=task["name"],
+            name=name or task["name"],
             modes=tuple(task["modes"]),
             fps=float(task["control_rate"]),
             time_limit=float(task["time_limit"]),
@@ -366,7 +367,7 @@ class GraspScene:
         )
 
         builder = DiagramBuilder()
-        plant, scene_graph = add_plant(builder, scenario)
+        plant, scene_graph = add_plant(builder, scenario, packages)
         plant.Finalize()
         self.plant, self.scene_graph = plant, scene_graph
         arm = plant.GetModelInstanceByName(task["robot_model"])

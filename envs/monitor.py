@@ -9,6 +9,9 @@ Memory tasks (push-and-return, grasp-and-return):
 - *manipulation completion*: the object reached the center and was then returned to *either* spawn
   location (the paper's definition: the memory requirement relaxed).
 An episode is over once the object is returned somewhere after the center, or leaves the table.
+
+`episode_outcome` turns a monitor, the time and the time limit into the one outcome record every
+loop that steps a scene reports (Env, the eval runner, sim-robot, teleop).
 """
 
 from __future__ import annotations
@@ -154,9 +157,35 @@ class CoverageMonitor:
     def outcome(self) -> dict:
         return {
             "task_success": self.task_success,
+            "manipulation_completion": self.manipulation_completion,
             "coverage": round(self.coverage, 4),
             "events": [e.to_dict() for e in self.events],
         }
+
+
+FAILURE_REASONS = ("timeout", "wrong_side", "skipped_neutral", "dropped", "invalid_action", "simulator_error")
+
+
+def episode_outcome(monitor, t: float, time_limit: float, aborted: str | None = None) -> dict:
+    """The outcome of an episode at time `t`: the monitor's metrics and events, whether it is over,
+    and why it failed (None while it may still succeed, or once it has).
+
+    `aborted` names a reason the loop itself ended the episode (`invalid_action`, `simulator_error`):
+    an aborted episode is over and counts as failed, whatever the monitor saw. An episode that reaches
+    `time_limit` without succeeding fails with `timeout` unless the monitor already knows why.
+    """
+    out = monitor.outcome()
+    timed_out = t >= time_limit - 1e-9
+    if aborted is not None:
+        if aborted not in FAILURE_REASONS:
+            raise ValueError(f"unknown failure reason {aborted!r}")
+        out.update(task_success=False, manipulation_completion=False, done=True, failure_reason=aborted)
+        return out
+    reason = monitor.failure_reason
+    if reason is None and timed_out and not out["task_success"]:
+        reason = "timeout"
+    out.update(done=bool(monitor.done or timed_out), failure_reason=reason)
+    return out
 
 
 def yaw_of(rotation: np.ndarray) -> float:

@@ -90,18 +90,24 @@ class PlanarObservation(LeafSystem):
 
 
 class PushScene:
-    """A pushing scene: its diagram, its task constants and its task logic (spawns, monitor)."""
+    """What both pushing scenes share: the diagram, the workspace, spawning and placing, the footprints.
 
-    def __init__(self, scenario_name: str, *, cameras: bool = True, meshcat=None):
-        scenario, task = load_scenario(scenario_name)
+    Subclasses say what the task is: `PROPRIO_DIM`, `_setup_task(markers)` (the places, from the
+    marker model's box footprints), `sample_initial_condition`, `new_monitor` and `_update(monitor,
+    t, polygon, state, dropped)`.
+    """
+
+    PROPRIO_DIM = 2
+
+    def __init__(self, scenario_path, *, name: str | None = None, cameras: bool = True, meshcat=None):
+        scenario, task, packages = load_scenario(scenario_path)
         self.scenario: Scenario = scenario
         self.params = task
         self.workspace = Workspace.from_dict(task["workspace"])
         self.control_period = 1.0 / float(task["control_rate"])
-        is_push_t = task["name"] == "push-t"
-        proprio_dim = 3 if is_push_t else 2
+        proprio_dim = self.PROPRIO_DIM
         self.spec = TaskSpec(
-            name=task["name"],
+            name=name or task["name"],
             modes=tuple(task["modes"]),
             fps=float(task["control_rate"]),
             time_limit=float(task["time_limit"]),
@@ -114,7 +120,7 @@ class PushScene:
         )
 
         builder = DiagramBuilder()
-        plant, scene_graph = add_plant(builder, scenario)
+        plant, scene_graph = add_plant(builder, scenario, packages)
         plant.Finalize()
         self.plant, self.scene_graph = plant, scene_graph
         robot = plant.GetModelInstanceByName(task["robot_model"])
@@ -149,38 +155,16 @@ class PushScene:
             list(box_footprints(plant, scene_graph, task["object_model"], world=False).values())
         )
         self._rest_height = _resting_height(plant, scene_graph, self.object_body)
-        if is_push_t:
-            self.goal = shapely.union_all(list(markers.values()))
-            X_WG = plant.EvalBodyPoseInWorld(
-                plant.CreateDefaultContext(), plant.GetBodyByName("goal", plant.GetModelInstanceByName("goal"))
-            )
-            self.goal_pose = (*X_WG.translation()[:2], yaw_of(X_WG.rotation().matrix()))
-        else:
-            self.spawn_markers = {mode: markers[name] for mode, name in task["spawn_markers"].items()}
-            self.center_marker = markers[task["center_marker"]]
-            self.neutral_xy = np.array(task["neutral_xy"], dtype=float)
+        self._setup_task(markers)
 
-    # ---- initial conditions -------------------------------------------------------------------
-    def sample_initial_condition(self, rng: np.random.Generator, mode: str) -> PlanarInitialCondition:
+    def _setup_task(self, markers: dict[str, shapely.Polygon]) -> None:
+        raise NotImplementedError
+
+    def _check_mode(self, mode: str) -> None:
         if mode not in self.spec.modes:
             raise ValueError(f"{self.spec.name} has modes {self.spec.modes}, not {mode!r}")
-        p = self.params
-        if self.spec.name == "push-t":
-            for _ in range(1000):
-                xy = [rng.uniform(*p["spawn_region"]["x"]), rng.uniform(*p["spawn_region"]["y"])]
-                yaw = rng.uniform(-np.pi, np.pi)
-                poly = place(self.object_footprint, xy[0], xy[1], yaw)
-                if poly.intersection(self.goal).area / self.goal.area <= p["goal_clearance"] and not poly.buffer(
-                    0.02
-                ).contains(shapely.Point(p["start_xy"])):
-                    break
-            return PlanarInitialCondition(mode, tuple(xy), float(yaw), tuple(p["start_xy"]))
-        center = self.spawn_markers[mode].centroid
-        noise = p["spawn_position_noise"]
-        xy = (center.x + rng.uniform(-noise, noise), center.y + rng.uniform(-noise, noise))
-        yaw = np.deg2rad(rng.uniform(-p["spawn_yaw_noise_deg"], p["spawn_yaw_noise_deg"]))
-        return PlanarInitialCondition(mode, xy, float(yaw), tuple(p["start_xy"]))
 
+    # ---- initial conditions -------------------------------------------------------------------
     def set_initial_condition(self, root_context: Context, ic: PlanarInitialCondition) -> None:
         plant_context = self.plant.GetMyMutableContextFromRoot(root_context)
         X_WO = RigidTransform(
@@ -200,32 +184,82 @@ class PushScene:
         return clipped, not np.array_equal(clipped, action)
 
     # ---- task logic ----------------------------------------------------------------------------
-    def new_monitor(self, mode: str):
-        if self.spec.name == "push-t":
-            return CoverageMonitor(goal=self.goal, fraction=float(self.params["success_fraction"]), mode=mode)
+    def object_polygon(self, state: np.ndarray) -> shapely.Polygon:
+        return place(self.object_footprint, state[0], state[1], state[2])
+
+    def update_monitor(self, monitor, t: float, obs: dict) -> None:
+        state = obs["state"]
+        dropped = not self.table.contains(shapely.Point(state[0], state[1]))
+        self._update(monitor, t, self.object_polygon(state), state, dropped)
+
+
+class PushTScene(PushScene):
+    """push-T: push the T block until it covers `success_fraction` of the goal region (the marker
+    model's boxes). The proprio is (x, y, yaw), the yaw being 0 for the round pusher."""
+
+    PROPRIO_DIM = 3
+
+    def _setup_task(self, markers):
+        self.goal = shapely.union_all(list(markers.values()))
+        plant = self.plant
+        X_WG = plant.EvalBodyPoseInWorld(
+            plant.CreateDefaultContext(), plant.GetBodyByName("goal", plant.GetModelInstanceByName("goal")))
+        self.goal_pose = (*X_WG.translation()[:2], yaw_of(X_WG.rotation().matrix()))
+
+    def sample_initial_condition(self, rng: np.random.Generator, mode: str) -> PlanarInitialCondition:
+        self._check_mode(mode)
+        p = self.params
+        for _ in range(1000):
+            xy = [rng.uniform(*p["spawn_region"]["x"]), rng.uniform(*p["spawn_region"]["y"])]
+            yaw = rng.uniform(-np.pi, np.pi)
+            poly = place(self.object_footprint, xy[0], xy[1], yaw)
+            if poly.intersection(self.goal).area / self.goal.area <= p["goal_clearance"] and not poly.buffer(
+                0.02
+            ).contains(shapely.Point(p["start_xy"])):
+                break
+        return PlanarInitialCondition(mode, tuple(xy), float(yaw), tuple(p["start_xy"]))
+
+    def new_monitor(self, mode: str) -> CoverageMonitor:
+        return CoverageMonitor(goal=self.goal, fraction=float(self.params["success_fraction"]), mode=mode)
+
+    def _update(self, monitor, t, polygon, state, dropped) -> None:
+        monitor.update(t, object_polygon=polygon, dropped=dropped)
+
+
+class PushReturnScene(PushScene):
+    """push-and-return: spawn at one of the spawn markers, push to the center marker, visit neutral,
+    push back to the marker the block came from."""
+
+    def _setup_task(self, markers):
+        task = self.params
+        self.spawn_markers = {mode: markers[name] for mode, name in task["spawn_markers"].items()}
+        self.center_marker = markers[task["center_marker"]]
+        self.neutral_xy = np.array(task["neutral_xy"], dtype=float)
+
+    def sample_initial_condition(self, rng: np.random.Generator, mode: str) -> PlanarInitialCondition:
+        self._check_mode(mode)
+        p = self.params
+        center = self.spawn_markers[mode].centroid
+        noise = p["spawn_position_noise"]
+        xy = (center.x + rng.uniform(-noise, noise), center.y + rng.uniform(-noise, noise))
+        yaw = np.deg2rad(rng.uniform(-p["spawn_yaw_noise_deg"], p["spawn_yaw_noise_deg"]))
+        return PlanarInitialCondition(mode, xy, float(yaw), tuple(p["start_xy"]))
+
+    def new_monitor(self, mode: str) -> MemoryTaskMonitor:
         return MemoryTaskMonitor(mode=mode)
 
     def robot_and_command(self, frames: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Robot positions, commands and the neutral configuration of a recorded episode."""
         return frames["state"][:, 3:5], frames["action"], self.neutral_xy
 
-    def object_polygon(self, state: np.ndarray) -> shapely.Polygon:
-        return place(self.object_footprint, state[0], state[1], state[2])
-
-    def update_monitor(self, monitor, t: float, obs: dict) -> None:
-        state = obs["state"]
-        poly = self.object_polygon(state)
-        dropped = not self.table.contains(shapely.Point(state[0], state[1]))
-        if self.spec.name == "push-t":
-            monitor.update(t, object_polygon=poly, dropped=dropped)
-            return
+    def _update(self, monitor, t, polygon, state, dropped) -> None:
         fraction = float(self.params["at_marker_fraction"])
         at_spawn = next(
-            (mode for mode, marker in self.spawn_markers.items() if overlap_fraction(poly, marker) >= fraction), None
-        )
+            (mode for mode, marker in self.spawn_markers.items() if overlap_fraction(polygon, marker) >= fraction),
+            None)
         monitor.update(
             t,
-            at_center=overlap_fraction(poly, self.center_marker) >= fraction,
+            at_center=overlap_fraction(polygon, self.center_marker) >= fraction,
             at_spawn=at_spawn,
             at_neutral=bool(np.linalg.norm(state[3:5] - self.neutral_xy) <= self.params["neutral_tolerance"]),
             dropped=dropped,

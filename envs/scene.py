@@ -38,25 +38,43 @@ class Scenario:
     cameras: typing.Mapping[str, CameraConfig] = dataclasses.field(default_factory=dict)
 
 
-def load_scenario(name_or_path: str | Path) -> tuple[Scenario, dict]:
-    """Returns the typed scenario and its raw `task:` block."""
+def load_scenario(name_or_path: str | Path) -> tuple[Scenario, dict, list[str]]:
+    """The typed scenario, its raw `task:` block, and the package.xml files its models may need
+    besides lcdp's own. A name is looked up in lcdp's models/scenarios/; anything with a suffix is a path."""
     path = Path(name_or_path)
     if not path.suffix:
         path = scenario_path(str(name_or_path))
+    if not path.is_file():
+        raise FileNotFoundError(f"no scenario file {path}")
     scenario = yaml_load_typed(schema=Scenario, filename=str(path), allow_yaml_with_no_schema=True)
-    task = yaml_load_file(str(path))["task"]
-    return scenario, task
+    task = yaml_load_file(str(path)).get("task")
+    if not isinstance(task, dict):
+        raise ValueError(f"{path}: a scenario needs a `task:` block of task constants")
+    return scenario, task, [str(p) for p in _package_xmls(path)]
 
 
-def make_parser(plant: MultibodyPlant) -> Parser:
+def _package_xmls(scenario_file: Path) -> list[Path]:
+    """package.xml files beside a scenario file or one folder up (a plugin's own models), besides lcdp's."""
+    found = []
+    for folder in (scenario_file.parent, scenario_file.parent.parent):
+        xml = folder / "package.xml"
+        if xml.is_file() and xml.resolve() != (MODELS_DIR / "package.xml").resolve():
+            found.append(xml)
+    return found
+
+
+def make_parser(plant: MultibodyPlant, packages: list[str] = ()) -> Parser:
+    """A parser that resolves `package://lcdp/...` (and the packages of a plugin's scenario)."""
     parser = Parser(plant)
     parser.package_map().Add("lcdp", str(MODELS_DIR))
+    for xml in packages:
+        parser.package_map().AddPackageXml(xml)
     return parser
 
 
-def add_plant(builder: DiagramBuilder, scenario: Scenario) -> tuple[MultibodyPlant, SceneGraph]:
+def add_plant(builder: DiagramBuilder, scenario: Scenario, packages: list[str] = ()) -> tuple[MultibodyPlant, SceneGraph]:
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    ProcessModelDirectives(ModelDirectives(directives=scenario.directives), make_parser(plant))
+    ProcessModelDirectives(ModelDirectives(directives=scenario.directives), make_parser(plant, packages))
     return plant, scene_graph
 
 

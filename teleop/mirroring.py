@@ -40,10 +40,11 @@ class MirrorFunctions:
 
 def mirror_functions(task: str, scene) -> MirrorFunctions | None:
     """How to mirror demos of `task`, or None when the task is not mirror-symmetric (push-T)."""
-    if task == "push-return":
-        from lcdp.envs.mirror import mirror_action, mirror_initial_condition
+    import lcdp.envs
 
-        return MirrorFunctions(mirror_initial_condition, mirror_action)
+    mirror = lcdp.envs.get_task(task).mirror_for(scene)
+    if mirror is not None:
+        return MirrorFunctions(mirror.initial_condition, mirror.action)
     if hasattr(scene, "mirror_initial_condition") and hasattr(scene, "mirror_action"):
         return MirrorFunctions(scene.mirror_initial_condition, scene.mirror_action)
     return None

@@ -5,7 +5,7 @@ import pytest
 import shapely
 
 import lcdp.envs as envs
-from lcdp.datagen.push_expert import PushReturnExpert
+from lcdp.datagen.experts.push_return import PushReturnExpert
 from lcdp.datagen.rollout import run_episode
 from lcdp.envs.env import InvalidActionError
 from lcdp.envs.mirror import mirror_action, mirror_initial_condition, mirror_state
@@ -176,7 +176,7 @@ def test_block_pose_at_center_has_the_same_distribution_for_both_sides():
 
     from scipy.stats import ks_2samp
 
-    from lcdp.datagen.push_expert import center_poses
+    from lcdp.datagen.experts.push_return import center_poses
 
     jobs = [(1000 + seed, mode) for seed in range(50) for mode in ("left", "right")]
     with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:

@@ -10,10 +10,10 @@ pytest.importorskip("pydrake")
 stats = pytest.importorskip("scipy.stats")
 
 import lcdp.envs  # noqa: E402
-from lcdp.datagen.grasp_expert import GraspReturnExpert  # noqa: E402
+from lcdp.datagen.experts.grasp_return import GraspReturnExpert  # noqa: E402
 from lcdp.datagen.memory_gap import memory_gap  # noqa: E402
 from lcdp.datagen.rollout import run_episode  # noqa: E402
-from lcdp.datagen.grasp_expert import release_poses  # noqa: E402
+from lcdp.datagen.experts.grasp_return import release_poses  # noqa: E402
 from lcdp.envs.grasping import brick_pose_from_state  # noqa: E402
 
 N_PER_SIDE = 50

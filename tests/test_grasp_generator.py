@@ -7,7 +7,7 @@ pytest.importorskip("pydrake")
 
 from pydrake.math import RigidTransform, RollPitchYaw  # noqa: E402
 
-from lcdp.datagen.grasp_generator import GraspGenerator  # noqa: E402
+from lcdp.datagen.experts.grasp_generator import GraspGenerator  # noqa: E402
 
 SIZE = (0.075, 0.05, 0.05)
 

@@ -17,7 +17,7 @@ import pytest
 
 import lcdp.envs as envs
 from lcdp.datagen.dataset import Dataset, DatasetWriter
-from lcdp.datagen.push_expert import PushReturnExpert
+from lcdp.datagen.experts.push_return import PushReturnExpert
 from lcdp.envs.mirror import mirror_action, mirror_proprio, mirror_state
 from lcdp.teleop import bindings as B
 from lcdp.teleop.inputs import InputFrame, ScriptedInput

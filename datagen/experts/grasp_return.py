@@ -7,7 +7,7 @@ Each move is one segment between two keyframes (end-effector pose and gripper op
 minimum-jerk time scaling (position interpolated linearly, rotation by slerp), so velocity and
 acceleration are zero at every keyframe; a segment is planned when the previous one ends, from
 the state observed then. Grasps come from the heuristic grasp generator
-(`datagen/grasp_generator.py`). The place poses are planned from the brick-in-hand pose measured
+(`datagen/experts/grasp_generator.py`). The place poses are planned from the brick-in-hand pose measured
 after the lift, so the brick lands where it was meant to.
 
 Nothing but memory tells the side: the brick's target pose at the center (offset and yaw) is drawn
@@ -24,7 +24,7 @@ import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from lcdp.datagen.grasp_generator import GraspGenerator
+from lcdp.datagen.experts.grasp_generator import GraspGenerator
 from lcdp.envs.grasping import brick_pose_from_state, pose_to_vector, vector_to_pose
 
 
