@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lcdp.datagen.dataset import Dataset, DatasetWriter
-from lcdp.datagen.memory_gap import memory_gap, summarize
+from lcdp.datagen.analytics import episode_analytics, summarize
 from lcdp.datagen.rollout import Episode, dataset_keys, run_episode
 
 _worker_state: dict = {}
@@ -35,8 +35,9 @@ def make_expert(task: str, scene):
 def _init_worker(task: str, images: bool) -> None:
     import lcdp.envs
 
-    env = lcdp.envs.make(task, cameras=images)
-    _worker_state.update(env=env, expert=make_expert(task, env.scene))
+    task_def = lcdp.envs.get_task(task)
+    env = task_def.make_env(cameras=images)
+    _worker_state.update(task=task_def, env=env, expert=task_def.make_expert(env.scene))
 
 
 def run_expert_episode(seed: int, mode: str) -> Episode:
@@ -44,9 +45,7 @@ def run_expert_episode(seed: int, mode: str) -> Episode:
     env, expert = _worker_state["env"], _worker_state["expert"]
     episode = run_episode(env, expert, seed=seed, mode=mode, controller_rng=np.random.default_rng([seed, 1]))
     if episode.task_success:
-        episode.info["memory_gap"] = memory_gap(*env.scene.robot_and_command(episode.frames))
-        if hasattr(env.scene, "episode_info"):  # e.g. grasp-return: finger contact offset, side gap
-            episode.info.update(env.scene.episode_info(episode.frames))
+        episode.info.update(episode_analytics(_worker_state["task"], env.scene, episode.frames))
     return episode
 
 
@@ -103,7 +102,8 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
                 if episode.task_success and need[mode] > 0:
                     successes[mode] += 1
                     need[mode] -= 1
-                    gaps.append(episode.info["memory_gap"])
+                    if "memory_gap" in episode.info:
+                        gaps.append(episode.info["memory_gap"])
                     if "memory_gap_side" in episode.info:
                         side_gaps.append(episode.info["memory_gap_side"])
                     if "contact_offset" in episode.info:

@@ -31,31 +31,56 @@ class Episode:
         return len(self.frames["action"])
 
 
+class FrameRecorder:
+    """Pairs each observation o_t with the action a_t chosen after seeing it (a dataset's frame t).
+
+    Only the keys a dataset stores are kept (images, proprio, state); `frames()` stacks them.
+    """
+
+    def __init__(self):
+        self._frames: dict[str, list] = {}
+
+    def add(self, obs: dict, action: np.ndarray) -> None:
+        if not self._frames:
+            self._frames = {k: [] for k in (*IMAGE_KEYS, "proprio", "state") if k in obs}
+            self._frames["action"] = []
+        for k, v in self._frames.items():
+            v.append(np.asarray(action, dtype=np.float32) if k == "action" else obs[k])
+
+    def __len__(self) -> int:
+        return len(self._frames.get("action", ()))
+
+    def frames(self) -> dict[str, np.ndarray]:
+        return {k: np.stack(v) for k, v in self._frames.items()}
+
+
+def episode_record(info: dict) -> dict:
+    """The outcome kept with a recorded episode, from an `Env` step's info (the monitor's one outcome)."""
+    record = {k: info[k] for k in ("task_success", "manipulation_completion", "events", "failure_reason",
+                                   "clipped_actions")}
+    if "coverage" in info:
+        record["coverage"] = info["coverage"]
+    record["duration"] = info["t"]
+    return record
+
+
 def run_episode(env, controller, *, seed: int | None = None, mode: str | None = None, initial_condition=None,
                 controller_rng: np.random.Generator | None = None, max_steps: int | None = None) -> Episode:
     """Roll out `controller` (with `reset(ic, rng)` and `act(obs)`) until the episode is done."""
     obs, info = env.reset(seed=seed, mode=mode, initial_condition=initial_condition)
     ic = env.initial_condition
     controller.reset(ic, controller_rng if controller_rng is not None else np.random.default_rng([seed or 0, 1]))
-    keys = [k for k in (*IMAGE_KEYS, "proprio", "state") if k in obs]
-    frames: dict[str, list] = {k: [] for k in (*keys, "action")}
-    steps = 0
-    while not info["done"] and (max_steps is None or steps < max_steps):
+    recorder = FrameRecorder()
+    while not info["done"] and (max_steps is None or len(recorder) < max_steps):
         action = np.asarray(controller.act(obs), dtype=np.float32)
-        for k in keys:
-            frames[k].append(obs[k])
-        frames["action"].append(action)
+        recorder.add(obs, action)
         obs, info = env.step(action)
-        steps += 1
-    outcome = {k: info[k] for k in ("task_success", "events", "failure_reason", "clipped_actions")}
-    outcome["manipulation_completion"] = bool(info.get("manipulation_completion", info["task_success"]))
-    outcome["duration"] = info["t"]
     return Episode(
-        frames={k: np.stack(v) for k, v in frames.items()},
+        frames=recorder.frames(),
         initial_condition=ic.to_dict(),
         mode=ic.mode,
         seed=-1 if seed is None else int(seed),
-        outcome=outcome,
+        outcome=episode_record(info),
     )
 
 

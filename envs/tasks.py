@@ -22,9 +22,8 @@ are imported only when used: `import lcdp.envs` needs neither Drake nor torch.
 from __future__ import annotations
 
 import importlib
-import sys
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable

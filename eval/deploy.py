@@ -153,7 +153,8 @@ def expert_initial_condition(scene, brick: np.ndarray, q0: np.ndarray, width0: f
     """The expert's episode start, from the first brick pose on LCDP_BRICK_STATE and the measured robot."""
     import shapely
 
-    from lcdp.envs.grasping import GraspInitialCondition, brick_pose_from_state
+    from lcdp.envs.geometry import brick_pose_from_state
+    from lcdp.envs.grasping import GraspInitialCondition
 
     X = brick_pose_from_state(np.concatenate([brick, q0, [width0]]))
     xy = X.translation()[:2]
@@ -218,7 +219,7 @@ def run(args) -> int:
     simulator = Simulator(deploy.diagram)
     root = simulator.get_mutable_context()
     contexts = deploy.contexts(root)
-    from lcdp.envs.grasping import EndEffectorController
+    from lcdp.envs.arm_control import EndEffectorController
 
     contexts["controller"].SetDiscreteState(EndEffectorController.initial_state(q0, width0))
     initial_action = deploy.proprio.proprio(q0, width0)

@@ -37,11 +37,11 @@ def measured_gap(path: Path) -> int:
     side to the first action that depends on it), recomputed from the recorded frames."""
     import lcdp.envs
     from lcdp.datagen.dataset import Dataset
-    from lcdp.envs.grasping import side_dependent_gap
+    from lcdp.datagen.analytics import side_gap
 
     ds = Dataset(path)
     scene = lcdp.envs.make_scene("grasp-return", cameras=False)
-    gaps = [side_dependent_gap(scene, ds.episode(i, ("proprio", "state", "action"))) for i in range(ds.n_episodes)]
+    gaps = [side_gap(scene, ds.episode(i, ("proprio", "state", "action"))) for i in range(ds.n_episodes)]
     gaps = [g for g in gaps if g is not None]
     if not gaps:
         raise ValueError(f"{path} holds no demo with a side gap (did the expert return the brick?)")

@@ -46,7 +46,8 @@ def trial_plan(modes: tuple[str, ...], n: int, base_seed: int) -> list[Trial]:
 
 class ClosedLoop:
     def __init__(self, task: str, make_policy_system, *, cameras: bool, meshcat=None):
-        self.scene = lcdp.envs.make_scene(task, cameras=cameras, meshcat=meshcat)
+        self.task = lcdp.envs.get_task(task)
+        self.scene = self.task.make_scene(cameras=cameras, meshcat=meshcat)
         self.meshcat = meshcat
         builder = DiagramBuilder()
         scene = builder.AddNamedSystem("scene", self.scene.diagram)
@@ -148,11 +149,13 @@ class ClosedLoop:
         if error:
             record["error"] = error
             record["traceback"] = tb
-        if hasattr(scene, "episode_info") and lowdim["action"] and record["manipulation_completion"]:
+        if self.task.robot == lcdp.envs.ARM and lowdim["action"] and record["manipulation_completion"]:
+            from lcdp.datagen.analytics import first_contact_offset
+
             n = len(lowdim["action"])
-            info = scene.episode_info({k: np.stack(v[:n]) for k, v in lowdim.items()})
-            if info.get("contact_offset") is not None:  # where the fingers first touched the brick (m)
-                record["contact_offset_mm"] = round(1000.0 * info["contact_offset"], 3)
+            contact = first_contact_offset(scene, {k: np.stack(v[:n]) for k, v in lowdim.items()})
+            if contact is not None:  # where the fingers first touched the brick (m)
+                record["contact_offset_mm"] = round(1000.0 * contact["contact_offset"], 3)
         if record_frames:
             record["_frames"] = frames
         return record

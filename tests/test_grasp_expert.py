@@ -11,10 +11,10 @@ stats = pytest.importorskip("scipy.stats")
 
 import lcdp.envs  # noqa: E402
 from lcdp.datagen.experts.grasp_return import GraspReturnExpert  # noqa: E402
-from lcdp.datagen.memory_gap import memory_gap  # noqa: E402
+from lcdp.datagen.analytics import episode_analytics, memory_gap  # noqa: E402
 from lcdp.datagen.rollout import run_episode  # noqa: E402
 from lcdp.datagen.experts.grasp_return import release_poses  # noqa: E402
-from lcdp.envs.grasping import brick_pose_from_state  # noqa: E402
+from lcdp.envs.geometry import brick_pose_from_state  # noqa: E402
 
 N_PER_SIDE = 50
 
@@ -106,7 +106,8 @@ def test_same_seed_same_demo_and_it_succeeds():
     # (the carry back). The second spans lowering, release, retreat, rest and re-grasp: longer than
     # 48 frames, the paper's longest grasp-and-return context, and within the 92-frame maximum.
     G = memory_gap(*env.scene.robot_and_command(a.frames))
-    info = env.scene.episode_info(a.frames)
+    info = episode_analytics(lcdp.envs.get_task("grasp-return"), env.scene, a.frames)
+    assert info["memory_gap"] == G
     assert 8 < G < 48 < info["memory_gap_side"] < 92
     # Independently, from the brick alone: it slides sideways in two bursts (to the center; the
     # re-grasp's squeeze, then the carry back); the side gap is about the still time between them.

@@ -9,7 +9,7 @@ from pydrake.math import RigidTransform, RollPitchYaw  # noqa: E402
 
 import lcdp.envs  # noqa: E402
 from lcdp.envs.env import InvalidActionError  # noqa: E402
-from lcdp.envs.grasping import pose_to_vector, project_rotation  # noqa: E402
+from lcdp.envs.geometry import pose_to_vector, project_rotation  # noqa: E402
 
 
 @pytest.fixture(scope="module")

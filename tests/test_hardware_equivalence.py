@@ -16,7 +16,7 @@ import torch  # noqa: E402
 from pydrake.lcm import DrakeLcm  # noqa: E402
 from pydrake.systems.analysis import Simulator  # noqa: E402
 
-from lcdp.envs.grasping import EndEffectorController  # noqa: E402
+from lcdp.envs.arm_control import EndEffectorController  # noqa: E402
 from lcdp.eval.evaluate import PolicySpec, make_policy_factory  # noqa: E402
 from lcdp.eval.hardware import channels as ch  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import DeployOptions, build_deploy_diagram  # noqa: E402

@@ -25,7 +25,7 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from lcdp.datagen.experts.grasp_generator import GraspGenerator
-from lcdp.envs.grasping import brick_pose_from_state, pose_to_vector, vector_to_pose
+from lcdp.envs.geometry import brick_pose_from_state, pose_to_vector, vector_to_pose
 
 
 @dataclass

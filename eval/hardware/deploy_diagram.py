@@ -45,7 +45,8 @@ from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubsc
 from pydrake.systems.primitives import MatrixGain
 from pydrake.systems.sensors import LcmImageArrayToImages
 
-from lcdp.envs.grasping import ArmDiffIk, EndEffectorController, pose_to_vector
+from lcdp.envs.arm_control import ArmDiffIk, EndEffectorController
+from lcdp.envs.geometry import pose_to_vector
 from lcdp.eval.hardware import channels as ch
 from lcdp.eval.hardware.safety import CommandSafetyFilter
 from lcdp.eval.hardware.watch import LcmWatch

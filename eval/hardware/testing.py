@@ -31,7 +31,8 @@ def tiny_checkpoint(path: str | Path, *, task: str = "grasp-return", obs: str = 
 
     torch.manual_seed(seed)
     if task == "grasp-return":
-        from lcdp.envs.grasping import ACTION_DIM, PROPRIO_DIM, STATE_DIM, GraspScene
+        from lcdp.envs.arm_control import ACTION_DIM
+        from lcdp.envs.grasping import PROPRIO_DIM, STATE_DIM, GraspScene
 
         scene = GraspScene(cameras=False)
         meta = task_spec_from_attrs(scene.spec.to_meta())

@@ -1,0 +1,117 @@
+"""Per-demo analytics of recorded frames: the memory gap, the side gap, the finger contact offset.
+
+Memory gap G (SPEC §3): the number of frames between the last observation that still reveals the
+spawn side and the first action that depends on it. For the memory tasks the side is hidden exactly
+while the robot rests at its neutral configuration (the object sits at the center, placed
+independently of the side), so:
+  t_last = the last frame, before the robot leaves neutral, whose robot position is off neutral;
+  t_dep  = the first action after t_last that commands a position off neutral;
+  G = t_dep - t_last.
+A policy whose context holds fewer than G + 1 frames cannot see the side when it must act on it.
+For grasp-and-return the gap that counts is longer (`side_gap`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lcdp.envs.tasks import ARM
+from lcdp.envs.geometry import brick_pose_from_state, extent_along, vector_to_pose
+
+
+def memory_gap(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray, tol: float = 1e-3) -> int:
+    """G for one demo. `robot_positions[t]` is observed at frame t; `commands[t]` is the action there.
+
+    The wait is the last run of frames with both the robot and its command at neutral (a robot
+    that also starts at neutral rests there once before the first manipulation).
+    """
+    robot_off = np.linalg.norm(robot_positions - neutral, axis=1) > tol
+    command_off = np.linalg.norm(commands - neutral, axis=1) > tol
+    rest = np.flatnonzero(~robot_off & ~command_off)
+    if len(rest) == 0:
+        raise ValueError("the demo never rests at the neutral configuration")
+    start = end = int(rest[-1])
+    while start > 0 and not robot_off[start - 1] and not command_off[start - 1]:
+        start -= 1
+    leaving = np.flatnonzero(command_off[end + 1 :])
+    before = np.flatnonzero(robot_off[:start])
+    if len(leaving) == 0 or len(before) == 0:
+        raise ValueError("the demo does not arrive at and then leave the neutral configuration")
+    return int(end + 1 + leaving[0]) - int(before[-1])
+
+
+def summarize(gaps: list[int]) -> dict:
+    g = np.asarray(gaps)
+    return {"min": int(g.min()), "mean": float(g.mean()), "max": int(g.max()), "n": len(g)}
+
+
+def first_contact_offset(scene, frames: dict, margin: float = 0.002) -> dict | None:
+    """Where the fingers first touched the brick, relative to its center, in the contacted face.
+
+    The first frame where the gripper, within 6 cm of the brick, has closed to the brick's extent
+    along the closing axis (+ `margin`): the pads touch the faces there. The pads are centered on
+    the grasp frame, so the contact location is the grasp frame's position relative to the brick's
+    center, split into `lateral` (in the face, horizontal: along the brick's long axis for the usual
+    grasp) and `vertical` (along the approach axis); `contact_offset` is |lateral| (the paper's
+    measure: the expert grasps at the center of the long side), `contact_offset_norm` both together.
+    """
+    for t in range(len(frames["action"])):
+        X_WB = brick_pose_from_state(frames["state"][t])
+        X_WG, width = vector_to_pose(frames["proprio"][t])
+        d = X_WG.translation() - X_WB.translation()
+        x_G, z_G = X_WG.rotation().col(0), X_WG.rotation().col(2)
+        if np.linalg.norm(d) > 0.06:
+            continue
+        if width <= extent_along(X_WB.rotation().matrix(), scene.brick_size, x_G) + margin:
+            lateral = float(d @ X_WG.rotation().col(1))
+            vertical = float(-(d @ z_G))  # + when the pads' center is above the brick's center
+            return {"contact_offset": abs(lateral), "contact_offset_lateral": lateral,
+                    "contact_offset_vertical": vertical, "contact_offset_norm": float(np.hypot(lateral, vertical)),
+                    "contact_frame": t}
+    return None
+
+
+def side_gap(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> int | None:
+    """The memory gap that matters for this task, in frames: from the last observation that shows the
+    side (the last frame before the final rest at neutral in which the brick moved sideways, i.e.
+    the end of the carry to the center) to the first action after the rest that carries the brick
+    sideways (commanded opening below `closed` and the commanded y moving by more than `move` from
+    the previous action): the carry back to a mat, the first action that depends on the side.
+
+    Everything in between is side-independent by construction (lowering at the center, release,
+    retreat, the move to neutral, the rest, the re-grasp at the center), so this is much longer than
+    `memory_gap`'s G, which spans the rest alone."""
+    robot, command, neutral = scene.robot_and_command(frames)
+    off_r = np.linalg.norm(robot - neutral, axis=1) > 1e-3
+    off_c = np.linalg.norm(command - neutral, axis=1) > 1e-3
+    rest = np.flatnonzero(~off_r & ~off_c)
+    if len(rest) == 0:
+        return None
+    start = end = int(rest[-1])
+    while start > 0 and not off_r[start - 1] and not off_c[start - 1]:
+        start -= 1
+    brick_xy = frames["state"][:, :2].astype(float)
+    slid = np.linalg.norm(np.diff(brick_xy, axis=0), axis=1) > move  # slid[i]: the brick moved from i to i + 1
+    shown = np.flatnonzero(slid[:start]) + 1
+    t = np.arange(len(command))
+    sideways = (t > end + 1) & (command[:, 12] < closed) & (np.abs(command[:, 1] - np.roll(command[:, 1], 1)) > move)
+    side = np.flatnonzero(sideways)
+    if len(shown) == 0 or len(side) == 0:
+        return None
+    return int(side[0]) - int(shown[-1])
+
+
+def episode_analytics(task, scene, frames: dict) -> dict:
+    """What datagen records in a successful demo's info: `memory_gap` for memory tasks and, for arm
+    tasks, the side gap (`memory_gap_side`) and where the fingers first touched the object."""
+    info: dict = {}
+    if task.memory:
+        info["memory_gap"] = memory_gap(*scene.robot_and_command(frames))
+    if task.robot == ARM:
+        contact = first_contact_offset(scene, frames)
+        if contact is not None:
+            info.update(contact)
+        gap = side_gap(scene, frames)
+        if gap is not None:
+            info["memory_gap_side"] = gap
+    return info
