@@ -5,7 +5,7 @@
     env = task.make_env(cameras=False)
     task.spec.dims, task.modes, task.memory, task.robot
 
-`TASKS` maps each task name to its `TaskDef`. The built-in tasks are complete without plugins; a
+`TASKS` maps each task name to its `TaskDef` (a read-only mapping). The built-in tasks are complete without plugins; a
 package installed beside lcdp adds tasks through the entry-point group `lcdp.tasks`, each entry's
 object a `TaskDef`. Plugins load on the first lookup (not on import), so a plugin module may itself
 import `lcdp.envs`, e.g. to derive its task from a built-in one:
@@ -24,6 +24,7 @@ from __future__ import annotations
 import importlib
 import warnings
 from dataclasses import dataclass
+from collections.abc import Mapping
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable
@@ -152,17 +153,23 @@ def _task_block(path: str) -> dict:
 
 
 # ---- the registry ---------------------------------------------------------------------------------
-class TaskRegistry(dict):
-    """A dict of name -> TaskDef that loads the `lcdp.tasks` entry points on its first lookup."""
+class TaskRegistry(Mapping):
+    """name -> TaskDef: the built-in tasks, then the `lcdp.tasks` entry points, loaded on first lookup.
 
-    def __init__(self, builtin: dict[str, TaskDef]):
-        super().__init__(builtin)
+    A read-only mapping (a dict underneath); `register` adds a task at run time (tests, notebooks).
+    """
+
+    def __init__(self, *builtin: TaskDef):
+        self._tasks = {task.name: task for task in builtin}
         self._plugins_loaded = False
 
+    def _all(self) -> dict[str, TaskDef]:
+        if not self._plugins_loaded:
+            self._plugins_loaded = True
+            self._load_plugins()
+        return self._tasks
+
     def _load_plugins(self) -> None:
-        if self._plugins_loaded:
-            return
-        self._plugins_loaded = True
         from importlib.metadata import entry_points
 
         for ep in entry_points(group=ENTRY_POINT_GROUP):
@@ -170,63 +177,38 @@ class TaskRegistry(dict):
                 task = ep.load()
             except Exception as err:  # a broken plugin must not break lcdp for every other task
                 warnings.warn(f"lcdp: task plugin {ep.name!r} ({ep.value}) failed to load: "
-                              f"{type(err).__name__}: {err}", stacklevel=3)
+                              f"{type(err).__name__}: {err}", stacklevel=4)
                 continue
             if not isinstance(task, TaskDef):
                 warnings.warn(f"lcdp: task plugin {ep.name!r} ({ep.value}) is a {type(task).__name__}, "
-                              "not a lcdp.envs.TaskDef; ignored", stacklevel=3)
-                continue
-            if dict.__contains__(self, task.name):
+                              "not a lcdp.envs.TaskDef; ignored", stacklevel=4)
+            elif task.name in self._tasks:
                 warnings.warn(f"lcdp: task plugin {ep.name!r} ({ep.value}) redefines task {task.name!r}; "
-                              "ignored", stacklevel=3)
-                continue
-            dict.__setitem__(self, task.name, task)
+                              "ignored", stacklevel=4)
+            else:
+                self._tasks[task.name] = task
 
     def register(self, task: TaskDef) -> TaskDef:
-        """Add a task at run time (tests, notebooks); plugins use the entry-point group instead."""
         if not isinstance(task, TaskDef):
             raise TypeError(f"expected a TaskDef, got {type(task).__name__}")
-        self._load_plugins()
-        dict.__setitem__(self, task.name, task)
+        self._all()[task.name] = task
         return task
 
-    def __getitem__(self, name):
-        self._load_plugins()
-        if not dict.__contains__(self, name):
-            raise UnknownTask(name, list(self))
-        return dict.__getitem__(self, name)
-
-    def __contains__(self, name) -> bool:
-        self._load_plugins()
-        return dict.__contains__(self, name)
+    def __getitem__(self, name: str) -> TaskDef:
+        tasks = self._all()
+        if name not in tasks:
+            raise UnknownTask(name, list(tasks))
+        return tasks[name]
 
     def __iter__(self):
-        self._load_plugins()
-        return dict.__iter__(self)
+        return iter(self._all())
 
     def __len__(self) -> int:
-        self._load_plugins()
-        return dict.__len__(self)
-
-    def get(self, name, default=None):
-        self._load_plugins()
-        return dict.get(self, name, default)
-
-    def keys(self):
-        self._load_plugins()
-        return dict.keys(self)
-
-    def values(self):
-        self._load_plugins()
-        return dict.values(self)
-
-    def items(self):
-        self._load_plugins()
-        return dict.items(self)
+        return len(self._all())
 
     def names(self, where: Callable[[TaskDef], bool] | None = None) -> list[str]:
         """Task names (for `--help` choices), optionally only those `where(task)` accepts."""
-        return [name for name, task in self.items() if where is None or where(task)]
+        return [name for name, task in self._all().items() if where is None or where(task)]
 
 
 class UnknownTask(KeyError, ValueError):
@@ -241,40 +223,19 @@ class UnknownTask(KeyError, ValueError):
 
 
 _PUSHING_VIEW = TeleopView(eye=(0.0, -0.32, 0.62), target=(0.0, 0.0, 0.0), status_light=(0.40, 0.28, 0.03))
+_ARM_VIEW = TeleopView(eye=(1.30, 0.0, 0.85), target=(0.45, 0.0, 0.05), status_light=(0.75, 0.38, 0.03))
 
-TASKS: TaskRegistry = TaskRegistry({
-    "push-t": TaskDef(
-        name="push-t",
-        scene="lcdp.envs.pushing:PushTScene",
-        scenario="push_t",
-        robot=PUSHER,
-        memory=False,
-        teleop_view=_PUSHING_VIEW,
-        description="push the T block onto its goal pose (>= 95% of the goal covered)",
-    ),
-    "push-return": TaskDef(
-        name="push-return",
-        scene="lcdp.envs.pushing:PushReturnScene",
-        scenario="push_return",
-        robot=PUSHER,
-        memory=True,
-        teleop_view=_PUSHING_VIEW,
-        expert="lcdp.datagen.experts.push_return:PushReturnExpert",
-        mirror="lcdp.envs.mirror:planar_mirror",
-        description="push the block to the center, wait at neutral, push it back to the marker it came from",
-    ),
-    "grasp-return": TaskDef(
-        name="grasp-return",
-        scene="lcdp.envs.grasping:GraspScene",
-        scenario="grasp_return",
-        robot=ARM,
-        memory=True,
-        teleop_view=TeleopView(eye=(1.30, 0.0, 0.85), target=(0.45, 0.0, 0.05), status_light=(0.75, 0.38, 0.03)),
-        expert="lcdp.datagen.experts.grasp_return:GraspReturnExpert",
-        deployable=True,
-        description="carry the brick to the center, wait at neutral, carry it back to the mat it came from",
-    ),
-})
+TASKS = TaskRegistry(
+    TaskDef("push-t", "lcdp.envs.pushing:PushTScene", "push_t", PUSHER, memory=False, teleop_view=_PUSHING_VIEW,
+            description="push the T block onto its goal pose (>= 95% of the goal covered)"),
+    TaskDef("push-return", "lcdp.envs.pushing:PushReturnScene", "push_return", PUSHER, memory=True,
+            teleop_view=_PUSHING_VIEW, expert="lcdp.datagen.experts.push_return:PushReturnExpert",
+            mirror="lcdp.envs.mirror:planar_mirror",
+            description="push the block to the center, wait at neutral, push it back to the marker it came from"),
+    TaskDef("grasp-return", "lcdp.envs.grasping:GraspScene", "grasp_return", ARM, memory=True,
+            teleop_view=_ARM_VIEW, expert="lcdp.datagen.experts.grasp_return:GraspReturnExpert", deployable=True,
+            description="carry the brick to the center, wait at neutral, carry it back to the mat it came from"),
+)
 
 
 def get_task(name: str) -> TaskDef:
