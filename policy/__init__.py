@@ -7,14 +7,19 @@ Public API (imported lazily, so `import lcdp.policy` stays cheap):
     DiffusionPolicy.predict_from_embeddings(embeddings, *, generator=None, noise=None, num_inference_steps=None) -> chunk
     DiffusionPolicy.predict_action(obs_window, *, generator=None, noise=None, num_inference_steps=None) -> chunk
     DiffusionPolicy.executable(chunk, m=None, n=None) / action_start(m) / chunk_length(m)
+    list_checkpoints(path) -> [checkpoint folder]     (one checkpoint, or every one a run kept)
+    PolicyConfig.window(m) -> Window                   (frame / action offsets, chunk length, action start)
+    MAX_CONTEXT (92): the longest context, in training and in the LeafSystem's ring buffer
     bench_train(task=..., data=None, preset="tiny", arch="unet_xattn", context=20, ...) -> dict
     PolicyConfig, TrainConfig, RunConfig (config.py), CheckpointError (checkpoint.py)
 
-`lcdp train` is `lcdp.policy.train` (add_arguments / run).
+`lcdp train` is `lcdp.policy.train` (add_arguments / run); its flags are generated from the config
+fields (flags.py). `RunConfig.write_yaml(path)` writes a file `lcdp train --config` reads.
 """
 
 _EXPORTS = {
-    "load_policy": "checkpoint", "CheckpointError": "checkpoint", "DiffusionPolicy": "policy",
+    "load_policy": "checkpoint", "list_checkpoints": "checkpoint", "CheckpointError": "checkpoint",
+    "DiffusionPolicy": "policy", "Window": "window", "MAX_CONTEXT": "config",
     "PolicyConfig": "config", "TrainConfig": "config", "RunConfig": "config", "ConfigError": "config",
     "bench_train": "bench",
 }

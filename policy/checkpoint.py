@@ -233,6 +233,24 @@ def load_encoder_from(policy, ckpt_path: str | Path) -> dict:
     return meta
 
 
+def list_checkpoints(path: str | Path) -> list[Path]:
+    """A checkpoint folder itself, or every checkpoint a training run saved (its `checkpoints/`, or a
+    folder of checkpoints), by name; `latest` only when its step is not among the others'. Raises
+    FileNotFoundError when there is none, CheckpointError when one of them is not a readable checkpoint."""
+    path = Path(path)
+    if (path / WEIGHTS).exists():
+        return [read_checkpoint_config(path)[0]]
+    root = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    folders = sorted(p for p in root.iterdir() if (p / WEIGHTS).exists()) if root.is_dir() else []
+    steps = {p.name: read_checkpoint_config(p)[1].get("step") for p in folders}
+    found = [p for p in folders if p.name != "latest"]
+    if "latest" in steps and steps["latest"] not in {steps[p.name] for p in found}:
+        found.append(root / "latest")
+    if not found:
+        raise FileNotFoundError(f"no checkpoint (a folder with {WEIGHTS} and {CONFIG}) at {path}")
+    return found
+
+
 # --------------------------------------------------------------------------- which checkpoints to keep
 class CheckpointKeeper:
     """Keeps top-k by validation loss, top-k by action-matching error, the `end_steps`, and latest."""

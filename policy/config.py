@@ -4,8 +4,13 @@ Three views of one definition: the dataclasses below, YAML files (`--config FILE
 `policy:` and `train:`), and the JSON stored inside every checkpoint. Command-line flags override
 YAML values, which override the preset, which overrides the dataclass defaults.
 
-Every dataclass validates itself in `validate()`; an unknown key in a YAML file is an error that
-names the key.
+Every knob is defined once, as a dataclass field whose metadata (`knob(...)`) holds its help text,
+its choices and whether `lcdp train` has a flag for it (policy/flags.py generates the flags from
+these fields). Every dataclass validates itself in `validate()`; an unknown key in a YAML file is an
+error that names the key.
+
+The context cap: `MAX_CONTEXT` (92) is the longest context anywhere: training refuses more, and the
+policy LeafSystem's ring buffer holds that many frames.
 
 Horizon rule (paper, appendix "Hyperparameters"; SPEC §5). The denoised chunk holds P past actions
 (the last of which is the action taken at the current frame) followed by the future. Its length is
@@ -27,29 +32,43 @@ import json
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 ARCHS = ("unet_film", "unet_xattn", "dit")
 PRESETS = ("paper", "tiny")
 OBS_TYPES = ("image", "state")
 HISTORIES = ("fixed", "random_sprinkle", "progressive")
 PREDICTION_TYPES = ("epsilon", "sample")
-MAX_CONTEXT = 128  # the paper goes to 92; leave head room
-
-# Task dimensions for `lcdp train --dry-run` without a dataset. Training always reads the dims from
-# the dataset's attributes (which come from the scene registry); this table only lets a dry run count
-# parameters. grasp-return's privileged state size is not fixed here: state dry runs for it need --data.
-TASK_DIMS: dict[str, dict[str, Any]] = {
-    "push-t": {"proprio": 3, "action": 2, "state": 5},
-    "push-return": {"proprio": 2, "action": 2, "state": 5},
-    "grasp-return": {"proprio": 13, "action": 13, "state": None},
-}
-DEFAULT_CAMERAS = ("overhead", "wrist")
-DEFAULT_IMAGE_SHAPE = (128, 128, 3)
+MAX_CONTEXT = 92  # THE context cap (the paper's longest): training refuses more; the LeafSystem's ring holds it
 
 
 class ConfigError(ValueError):
     """A configuration value (from YAML, the command line or a checkpoint) is invalid."""
+
+
+def knob(default: Any = None, help: str = "", *, flag: bool | str = False,
+         choices: tuple | Callable[[], list[str]] | None = None):
+    """A config field with its documentation: `help`, the allowed values (`choices`: a tuple, checked by
+    validate(), or a function giving them for the flag only) and `flag` (True: `lcdp train --field-name`;
+    a string: that flag name). A list default is copied for each instance."""
+    metadata = {"help": help, "flag": flag, "choices": choices}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=metadata)
+    return field(default=default, metadata=metadata)
+
+
+def _task_names() -> list[str]:
+    from ..envs import TASKS  # names only: no scene is built
+
+    return TASKS.names()
+
+
+def check_choices(cfg) -> None:
+    """Every field with a tuple of choices holds one of them."""
+    for f in fields(cfg):
+        choices = f.metadata.get("choices")
+        if isinstance(choices, tuple) and getattr(cfg, f.name) not in choices:
+            raise ConfigError(f"{f.name} {getattr(cfg, f.name)!r} is not one of {choices}")
 
 
 def horizon_for(past: int) -> int:
@@ -110,51 +129,58 @@ PRESET_VALUES: dict[str, dict[str, Any]] = {
 class PolicyConfig:
     """What the policy network is. Stored in every checkpoint."""
 
-    arch: str = "unet_xattn"
-    preset: str = "tiny"
-    obs: str = "image"
-    context: int = 2  # T_o
-    past: str = "full"  # 'full' or 'short:K'
-    # variable-history: the shortest context the policy is trained on (c in Algorithm 1). The
-    # training schedule lives in TrainConfig; the policy only needs to know its legal range.
-    min_context: int | None = None
+    arch: str = knob("unet_xattn", "denoiser: UNet + FiLM, UNet + cross-attention, or DiT", flag=True, choices=ARCHS)
+    preset: str = knob("tiny", "paper: the paper's sizes; tiny: a few M parameters for CPU", flag=True,
+                       choices=PRESETS)
+    obs: str = knob("image", "image: cameras + proprio; state: privileged state + proprio", flag=True,
+                    choices=OBS_TYPES)
+    context: int = knob(2, f"observation context T_o (frames, at most {MAX_CONTEXT})", flag=True)
+    past: str = knob("full", "past-action prediction: 'full' (T_o) or 'short:K'", flag=True)
+    # The training schedule lives in TrainConfig; the policy only needs to know its legal range.
+    min_context: int | None = knob(None, "shortest context c for variable history (default 1; fixed history: T_o)",
+                                   flag=True)
     # observation encoder (image policies)
-    resnet_width: int | None = None
-    keypoints: int = 32  # spatial-softmax keypoints -> 2*keypoints features per camera
-    feature_dim: int = 64  # per-camera feature after the keypoint projection
-    crop_shape: list[int] | None = None  # None: 7/8 of the image (128 -> 112)
-    # denoisers
-    down_dims: list[int] | None = None
-    kernel_size: int | None = None
-    n_groups: int | None = None
-    step_embed_dim: int | None = None
-    token_dim: int | None = None  # unet_xattn: width of the conditioning tokens
-    attn_heads: int | None = None
-    ff_mult: int = 4
-    dit_dim: int | None = None
-    dit_layers: int | None = None
-    dit_heads: int | None = None
+    resnet_width: int | None = knob(None, "ResNet-18 width (64 is the standard network; from the preset)")
+    keypoints: int = knob(32, "spatial-softmax keypoints per camera (2 x keypoints features)")
+    feature_dim: int = knob(64, "per-camera feature after the keypoint projection")
+    crop_shape: list[int] | None = knob(None, "[H, W] of the image crop; None: 7/8 of the image (128 -> 112)")
+    # denoisers (None: from the preset)
+    down_dims: list[int] | None = knob(None, "the UNets' three widths")
+    kernel_size: int | None = knob(None, "the UNets' (odd) convolution kernel")
+    n_groups: int | None = knob(None, "GroupNorm groups in the UNets")
+    step_embed_dim: int | None = knob(None, "diffusion-step embedding width")
+    token_dim: int | None = knob(None, "unet_xattn: width of the conditioning tokens")
+    attn_heads: int | None = knob(None, "unet_xattn: attention heads")
+    ff_mult: int = knob(4, "feed-forward width multiplier of the attention blocks")
+    dit_dim: int | None = knob(None, "DiT: model width")
+    dit_layers: int | None = knob(None, "DiT: transformer layers")
+    dit_heads: int | None = knob(None, "DiT: attention heads")
     # diffusion
-    num_train_timesteps: int = 100
-    num_inference_steps: int = 10
-    beta_schedule: str = "squaredcos_cap_v2"
-    # what the denoiser predicts: the noise (Diffusion Policy's and the paper's choice) or the clean
-    # chunk ("sample"), which a small model on a short training budget learns faster
-    prediction_type: str = "epsilon"
-    # normalisation: half-range floor (see policy.Normalizer); 0 is plain min-max
-    norm_min_half: float = 0.05
-    n_action_steps: int = 8
+    num_train_timesteps: int = knob(100, "DDPM steps in training")
+    num_inference_steps: int = knob(10, "DDIM steps at inference", flag=True)
+    beta_schedule: str = knob("squaredcos_cap_v2", "the diffusers noise schedule")
+    # The noise is Diffusion Policy's and the paper's target; the clean chunk ("sample") is learnt
+    # faster by a small model on a short training budget.
+    prediction_type: str = knob("epsilon", "denoiser target: epsilon (the paper's) or sample (the clean chunk)",
+                                flag="prediction", choices=PREDICTION_TYPES)
+    norm_min_half: float = knob(0.05, "normaliser floor on each dimension's half-range (policy.Normalizer); "
+                                      "0: plain min-max")
+    n_action_steps: int = knob(8, "actions executed per replan")
 
-    def resolved(self) -> "PolicyConfig":
-        """A copy with preset values filled in and everything validated."""
+    def resolved(self, history: str | None = None) -> "PolicyConfig":
+        """A copy with preset values and min_context filled in, validated. `history` is the training
+        schedule, when known: fixed history trains at T_o only (min_context = context), a variable one
+        defaults to c = 1; without it (a policy on its own) an unset min_context means T_o."""
         if self.preset not in PRESETS:
             raise ConfigError(f"preset {self.preset!r} is not one of {PRESETS}")
         values = dataclasses.asdict(self)
         for key, value in PRESET_VALUES[self.preset].items():
             if values.get(key) is None:
                 values[key] = value
-        if values["min_context"] is None:
+        if history == "fixed":
             values["min_context"] = values["context"]
+        elif values["min_context"] is None:
+            values["min_context"] = values["context"] if history is None else 1
         cfg = PolicyConfig(**values)
         cfg.validate()
         return cfg
@@ -165,19 +191,23 @@ class PolicyConfig:
 
     @property
     def max_horizon(self) -> int:
-        return horizon_for(self.past_horizon)
+        """The longest chunk: that of the full context."""
+        return self.window().chunk_length
 
-    def past_for(self, m: int) -> int:
-        """T_p^past(m) = min(m, T_p^past)."""
-        return min(m, self.past_horizon)
+    def window(self, m: int | None = None):
+        """The `Window` (observation and action offsets, chunk length, action start) of context length m
+        (default T_o): what the sampler loads, the policy denoises and the LeafSystem executes."""
+        from .window import Window
+
+        return Window.of(m or self.context, self.past_horizon)
 
     def validate(self) -> None:
-        if self.arch not in ARCHS:
-            raise ConfigError(f"arch {self.arch!r} is not one of {ARCHS}")
-        if self.obs not in OBS_TYPES:
-            raise ConfigError(f"obs {self.obs!r} is not one of {OBS_TYPES}")
-        if not isinstance(self.context, int) or not 1 <= self.context <= MAX_CONTEXT:
+        check_choices(self)
+        if not isinstance(self.context, int) or self.context < 1:
             raise ConfigError(f"context must be an integer in 1..{MAX_CONTEXT}, got {self.context!r}")
+        if self.context > MAX_CONTEXT:
+            raise ConfigError(f"context {self.context} is longer than the {MAX_CONTEXT}-frame limit (MAX_CONTEXT: "
+                              f"the policy system's ring buffer holds the last {MAX_CONTEXT} frames)")
         parse_past(self.past, self.context)
         if self.min_context is not None and not 1 <= self.min_context <= self.context:
             raise ConfigError(f"min_context must be in 1..context ({self.context}), got {self.min_context}")
@@ -197,8 +227,6 @@ class PolicyConfig:
             raise ConfigError("need 1 <= num_inference_steps <= num_train_timesteps")
         if self.norm_min_half < 0:
             raise ConfigError(f"norm_min_half must be >= 0, got {self.norm_min_half}")
-        if self.prediction_type not in PREDICTION_TYPES:
-            raise ConfigError(f"prediction_type {self.prediction_type!r} is not one of {PREDICTION_TYPES}")
         if self.n_action_steps < 1:
             raise ConfigError("n_action_steps must be >= 1")
 
@@ -207,38 +235,39 @@ class PolicyConfig:
 class TrainConfig:
     """How a policy is trained. Stored in every checkpoint beside the PolicyConfig."""
 
-    task: str | None = None
-    data: str | None = None
-    steps: int = 1000
-    batch_size: int = 64  # global batch; each of N DDP ranks gets batch_size // N
-    lr: float = 1e-4
-    weight_decay: float = 1e-6
-    betas: list[float] = field(default_factory=lambda: [0.95, 0.999])
-    warmup_steps: int = 500
-    grad_clip: float = 0.0  # 0: off
-    ema_power: float = 0.75
-    ema_max_decay: float = 0.9999
-    history: str = "fixed"
-    sprinkle_p: float = 0.8
-    val_ratio: float = 0.1
-    val_every: int = 500
-    val_windows: int = 256  # windows for the validation (denoising) loss
-    action_val_windows: int = 32  # windows sampled with DDIM for the action-matching error
-    keep_top: int = 5
-    keep_end: int = 3
-    log_every: int = 10
-    seed: int = 0
-    device: str = "auto"
-    out: str | None = None
-    workers: int = 0  # background threads loading batches
-    encoder_from: str | None = None
-    freeze_encoder: bool = False
-    embedding_cache: bool = True  # with a frozen encoder: precompute embeddings once, beside the data
-    resume: bool = False
+    task: str | None = knob(None, "task name; must match the dataset's (optional with --data)", flag=True,
+                            choices=_task_names)
+    data: str | None = knob(None, "path of the lcdp dataset (zarr)", flag=True)
+    steps: int = knob(1000, "optimizer steps", flag=True)
+    batch_size: int = knob(64, "global batch size (split across DDP ranks)", flag=True)
+    lr: float = knob(1e-4, "peak learning rate (after warm-up; cosine decay to 0)", flag=True)
+    weight_decay: float = knob(1e-6, "AdamW weight decay", flag=True)
+    betas: list[float] = knob([0.95, 0.999], "AdamW betas")
+    warmup_steps: int = knob(500, "linear learning-rate warm-up steps", flag=True)
+    grad_clip: float = knob(0.0, "gradient-norm clip; 0: off", flag=True)
+    ema_power: float = knob(0.75, "EMA warm-up power")
+    ema_max_decay: float = knob(0.9999, "EMA decay cap")
+    history: str = knob("fixed", "variable-history schedule (Algorithm 1)", flag=True, choices=HISTORIES)
+    sprinkle_p: float = knob(0.8, "random-sprinkle probability of T_o", flag=True)
+    val_ratio: float = knob(0.1, "fraction of episodes held out for validation", flag=True)
+    val_every: int = knob(500, "validate and checkpoint every K steps", flag=True)
+    val_windows: int = knob(256, "windows for the validation (denoising) loss", flag=True)
+    action_val_windows: int = knob(32, "windows sampled with DDIM for the action-matching error", flag=True)
+    keep_top: int = knob(5, "checkpoints kept for the best validation loss (and as many for action error)")
+    keep_end: int = knob(3, "checkpoints kept at the end of the run, 5% of the run apart")
+    log_every: int = knob(10, "write a metrics row every K steps", flag=True)
+    seed: int = knob(0, "random seed (batches, crops, noise, split)", flag=True)
+    device: str = knob("auto", "auto | cpu | cuda | cuda:N", flag=True)
+    out: str | None = knob(None, "run directory (checkpoints, metrics, config)", flag=True)
+    workers: int = knob(0, "background threads loading batches", flag=True)
+    encoder_from: str | None = knob(None, "checkpoint whose observation encoder initialises this policy's", flag=True)
+    freeze_encoder: bool = knob(False, "freeze that encoder (cached embeddings)", flag=True)
+    embedding_cache: bool = knob(True, "with a frozen encoder, compute its embeddings once and cache them beside "
+                                       "the dataset (instead of on the fly)", flag=True)
+    resume: bool = knob(False, "continue the run in `out` from its latest checkpoint (set by --resume)")
 
     def validate(self) -> None:
-        if self.history not in HISTORIES:
-            raise ConfigError(f"history {self.history!r} is not one of {HISTORIES}")
+        check_choices(self)
         for name in ("steps", "batch_size", "val_every", "log_every"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -256,8 +285,16 @@ class TrainConfig:
 
 @dataclass
 class RunConfig:
+    """A training run: the policy and how it is trained. `write_yaml` writes what `lcdp train --config` reads."""
+
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+
+    def resolved(self) -> "RunConfig":
+        """A validated copy, the policy resolved for this run's history schedule (see PolicyConfig.resolved)."""
+        train = dataclasses.replace(self.train)
+        train.validate()
+        return RunConfig(policy=self.policy.resolved(train.history), train=train)
 
     def to_dict(self) -> dict:
         return {"policy": dataclasses.asdict(self.policy), "train": dataclasses.asdict(self.train)}
@@ -284,13 +321,19 @@ class RunConfig:
             raise ConfigError(f"{path}: expected a mapping with sections 'policy' and 'train'")
         return cls.from_dict(data, str(path))
 
-    def write(self, out_dir: Path) -> None:
+    def write_yaml(self, path: str | Path) -> Path:
+        """Write this config as one YAML file (sections policy: and train:), as `--config FILE` reads it."""
         import yaml
 
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.yaml").write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
-        (out_dir / "config.json").write_text(json.dumps(self.to_dict(), indent=2))
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+        return path
 
+    def write(self, out_dir: Path) -> None:
+        """OUT/config.yaml and OUT/config.json (a run directory's record of the config it used)."""
+        self.write_yaml(Path(out_dir) / "config.yaml")
+        (Path(out_dir) / "config.json").write_text(json.dumps(self.to_dict(), indent=2))
 
 def _build(cls, values: dict, source: str):
     if not isinstance(values, dict):

@@ -1,8 +1,9 @@
 """Training windows, the variable-history schedule and the frozen-encoder embedding cache.
 
 A window ends at an observation frame k of an episode [s, e) (every k in the episode is a window):
-observations o[k-m+1 .. k] and actions a[k-P+1 .. k+F], P = min(m, T_p^past), P + F = horizon_for(P).
-Indices outside the episode are clamped to its first / last frame (edge padding by repetition).
+observations o[k-m+1 .. k] and actions a[k-P+1 .. k+F], P = min(m, T_p^past), P + F = horizon_for(P),
+as `Window` (window.py) gives them. Indices outside the episode are clamped to its first / last frame
+(`edge_pad`, the padding rule the policy and the LeafSystem use too).
 Low-dim arrays (proprio, state, action: a few MB) are read into memory once; images are read from the
 zarr arrays per window, only the frames the window needs.
 
@@ -22,7 +23,9 @@ import numpy as np
 import torch
 
 from ..datagen.dataset import Dataset
-from .config import ConfigError, horizon_for
+from .config import ConfigError
+from .encoder import center_crop_offsets
+from .window import Window
 
 # stream ids for step_rng
 STREAM_HISTORY = 1  # the context length m (shared by every DDP rank)
@@ -124,7 +127,9 @@ def lowdim_stats(ds: Dataset, episodes: list[int], keys: list[str]) -> dict[str,
 
 # --------------------------------------------------------------------------- windows
 class WindowSource:
-    """Windows over a set of episodes; `load` builds a numpy batch."""
+    """Windows over a set of episodes; `load` builds a numpy batch. `past_horizon` is the policy's
+    T_p^past (`PolicyConfig.past_horizon`): a window of m frames is `Window.of(m, past_horizon)`, which
+    is `PolicyConfig.window(m)`."""
 
     def __init__(self, ds: Dataset, episodes: list[int], obs_keys: list[str], past_horizon: int,
                  crop: tuple[int, int] | None = None, image_emb: np.ndarray | None = None):
@@ -166,14 +171,12 @@ class WindowSource:
 
     def load(self, spec: dict) -> dict:
         idx, m, offsets = spec["idx"], spec["m"], spec["offsets"]
-        past = min(m, self.past_horizon)
-        length = horizon_for(past)
+        window = Window.of(m, self.past_horizon)
         b = len(idx)
-        k = self.k[idx][:, None]
-        s, e = self.start[idx][:, None], self.end[idx][:, None]
-        obs_rows = np.clip(k + np.arange(-m + 1, 1)[None], s, e - 1)  # b x m
-        act_rows = np.clip(k + np.arange(-past + 1, length - past + 1)[None], s, e - 1)  # b x L
-        out = {"past": past, "action": self.low["action"][act_rows]}
+        k, s, last = self.k[idx], self.start[idx], self.end[idx] - 1
+        obs_rows = window.obs_rows(k, s, last)  # b x m
+        act_rows = window.action_rows(k, s, last)  # b x L
+        out = {"past": window.past, "action": self.low["action"][act_rows]}
         for key in self.obs_keys:
             if key in self.low:
                 out[key] = self.low[key][obs_rows]
@@ -189,7 +192,7 @@ class WindowSource:
                 chunk = np.asarray(arr[lo:hi])[obs_rows[i] - lo]  # only the frames this window needs
                 for j in range(m):
                     if offsets is None:
-                        top, left = (h - ch) // 2, (w - cw) // 2
+                        top, left = center_crop_offsets(h, w, ch, cw)
                     else:
                         top, left = offsets[i, j, c]
                     frames[i, j] = chunk[j, top : top + ch, left : left + cw]
@@ -239,7 +242,7 @@ def compute_image_embeddings(policy, ds: Dataset, device: torch.device, chunk: i
         for key, arr in arrays.items():
             x = np.asarray(arr[lo:hi])
             h, w = x.shape[1:3]
-            top, left = (h - ch) // 2, (w - cw) // 2
+            top, left = center_crop_offsets(h, w, ch, cw)
             imgs[key] = torch.from_numpy(np.ascontiguousarray(x[:, top : top + ch, left : left + cw])).to(device)
         out[lo:hi] = policy.image_features(imgs).float().cpu().numpy()
         if progress:

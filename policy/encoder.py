@@ -10,7 +10,6 @@ With width 64, K = 32 and feature_dim = 64 one camera has 11.20M parameters, two
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -110,20 +109,6 @@ class ImageEncoder(nn.Module):
 
 def center_crop_offsets(h: int, w: int, ch: int, cw: int) -> tuple[int, int]:
     return (h - ch) // 2, (w - cw) // 2
-
-
-def crop_frames(frames: np.ndarray, ch: int, cw: int, offsets: np.ndarray | None) -> np.ndarray:
-    """Crop frames (N x H x W x 3). offsets: N x 2 (top, left) or None for the center crop."""
-    n, h, w = frames.shape[:3]
-    if ch > h or cw > w:
-        raise ValueError(f"crop {ch}x{cw} is larger than the images {h}x{w}")
-    if offsets is None:
-        top, left = center_crop_offsets(h, w, ch, cw)
-        return frames[:, top : top + ch, left : left + cw]
-    out = np.empty((n, ch, cw, frames.shape[3]), dtype=frames.dtype)
-    for i, (top, left) in enumerate(offsets):
-        out[i] = frames[i, top : top + ch, left : left + cw]
-    return out
 
 
 def crop_tensor_center(x: torch.Tensor, ch: int, cw: int) -> torch.Tensor:

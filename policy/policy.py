@@ -10,6 +10,7 @@ the denoisers condition on):
 The action chunk: P = min(m, T_p^past) past actions, the last of which is the action at the newest
 observed frame, then the future; length `horizon_for(P)` (see config.py). `action_start(m)` is the
 index of the action to execute first (P - 1); `n_action_steps` (8) of them are executed per replan.
+All three come from `cfg.window(m)` (window.py), as the training sampler's and the LeafSystem's do.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import torch
 import torch.nn as nn
 from diffusers import DDIMScheduler, DDPMScheduler
 
-from .config import PolicyConfig, horizon_for
+from .config import PolicyConfig
 from .denoisers import DiT, build_denoiser
 from .encoder import ImageEncoder, crop_tensor_center
 
@@ -87,6 +88,14 @@ def task_spec_from_attrs(attrs: Mapping[str, Any]) -> dict:
     }
 
 
+def registered_task_spec(name: str) -> dict:
+    """The task metadata of a registered task, as a dataset of it would hold (for `--dry-run` and
+    benchmarks without a dataset; this builds the task's scene once, without cameras)."""
+    from ..envs import get_task
+
+    return task_spec_from_attrs(get_task(name).spec.to_meta())
+
+
 class DiffusionPolicy(nn.Module):
     def __init__(self, cfg: PolicyConfig, task: Mapping[str, Any]):
         super().__init__()
@@ -129,7 +138,10 @@ class DiffusionPolicy(nn.Module):
 
     def action_start(self, m: int | None = None) -> int:
         """Index in the predicted chunk of the action for the newest observed frame."""
-        return self.cfg.past_for(m or self.cfg.context) - 1
+        return self.cfg.window(m).action_start
+
+    def chunk_length(self, m: int | None = None) -> int:
+        return self.cfg.window(m).chunk_length
 
     def executable(self, chunk: torch.Tensor, m: int | None = None, n: int | None = None) -> torch.Tensor:
         """The actions to execute now: n (default n_action_steps) from action_start(m)."""
@@ -227,13 +239,10 @@ class DiffusionPolicy(nn.Module):
         m = frames.shape[1]
         if m > self.cfg.context:
             return frames[:, -self.cfg.context :]
-        need = self.cfg.min_context
-        if m < need:  # too short a history: repeat the oldest frame, as training pads episode starts
-            frames = torch.cat([frames[:, :1].expand(-1, need - m, -1), frames], dim=1)
+        if m < self.cfg.min_context:  # too short a history: padded as training pads episode starts
+            rows = self.cfg.window(self.cfg.min_context).obs_rows(m - 1, 0, m - 1)
+            frames = frames[:, torch.from_numpy(rows).to(frames.device)]
         return frames
-
-    def chunk_length(self, m: int) -> int:
-        return horizon_for(self.cfg.past_for(m))
 
     @torch.no_grad()
     def predict_from_embeddings(self, embeddings: torch.Tensor, *, generator: torch.Generator | None = None,
@@ -251,9 +260,8 @@ class DiffusionPolicy(nn.Module):
         frames = embeddings[None] if unbatched else embeddings
         frames = self._fit_context(frames.to(self._device(), torch.float32))
         b, m = frames.shape[:2]
-        past = self.cfg.past_for(m)
-        length = horizon_for(past)
-        shape = (b, length, self.action_dim)
+        window = self.cfg.window(m)
+        shape = (b, window.chunk_length, self.action_dim)
         if noise is None:
             x = torch.randn(shape, generator=generator, device=generator.device if generator is not None else "cpu")
         else:
@@ -264,7 +272,7 @@ class DiffusionPolicy(nn.Module):
         sched = self.sample_scheduler
         sched.set_timesteps(num_inference_steps or self.cfg.num_inference_steps)
         for t in sched.timesteps:
-            eps = self.denoise(x, t.expand(b).to(x.device), frames, past)
+            eps = self.denoise(x, t.expand(b).to(x.device), frames, window.past)
             x = sched.step(eps, t, x).prev_sample
         out = x if raw else self.normalizer.unnormalize("action", x)
         return out[0] if unbatched else out

@@ -5,16 +5,21 @@ Ports: inputs `overhead_image`, `wrist_image` (ImageRgba8U) and `proprio` for im
 
 All mutable state lives in the context (discrete state), updated by one periodic event at the
 policy rate:
-  ring     the last up-to-92 per-frame embeddings; each incoming frame is encoded exactly once
+  ring     the last up-to-MAX_CONTEXT (92) per-frame embeddings; each incoming frame is encoded once
   count    frames seen this episode (the ring's write position is count mod 92)
   queue    the actions of the current chunk still to execute, and how many were taken
   executed the actions actually executed (for past-token verification)
   action   the action being output
   trial    noise seed and replan counter, so sampling is reproducible per trial
 At each tick the new frame is encoded and pushed; every `n_action_steps` ticks the denoiser gets the
-last m embeddings (m = the run's context; at an episode start the oldest frame is repeated, as
-training padded episode starts) and its chunk refills the queue. A 13-wide action leaves with its
-rotation projected onto the nearest rotation matrix.
+last m embeddings (m = the run's context; the frames and the chunk are `policy.cfg.window(m)`, and at
+an episode start the oldest frame is repeated by the padding rule training uses) and its chunk
+refills the queue. A 13-wide action leaves with its rotation projected onto the nearest rotation
+matrix.
+
+Seams for tests and tools: `on_frame(frame)` (a constructor argument, or the attribute of that name)
+is called with every frame dict the system reads from its input ports, just before it is encoded;
+`choose_chunk(chunks, executed)` is past-token verification's choice among sampled chunks.
 
 Batched evaluation (`eval/runner.py`, many closed loops in lockstep) asks each system, before the
 tick, for the denoiser input it is about to need (`pending_request`), samples all of them in one
@@ -24,13 +29,15 @@ sampling. The initial noise still comes from each trial's own generator.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import torch
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
-RING_CAPACITY = 92
+from .config import MAX_CONTEXT
 
 
 def nearest_rotation(m: np.ndarray) -> np.ndarray:
@@ -50,31 +57,41 @@ def project_action_rotation(action: np.ndarray) -> np.ndarray:
 
 
 class DiffusionPolicySystem(LeafSystem):
+    """A DiffusionPolicy at the policy rate (see the module docstring).
+
+    context         the frames the denoiser gets (default: the checkpoint's T_o; within its trained range)
+    verify          K > 1: past-token verification, K chunks sampled per replan, `choose_chunk` keeps one
+    on_frame        optional callable(frame: dict[str, np.ndarray]) -> None, called with every frame
+                    read from the input ports (images H x W x 3 uint8, vectors float32), just before it
+                    is encoded: once per tick. The attribute `on_frame` may also be set afterwards.
+    """
+
     def __init__(self, policy, *, period: float = 0.1, context: int | None = None,
-                 n_action_steps: int | None = None, verify: int = 0, num_inference_steps: int | None = None):
+                 n_action_steps: int | None = None, verify: int = 0, num_inference_steps: int | None = None,
+                 on_frame: Callable[[dict], None] | None = None):
         super().__init__()
         cfg = policy.cfg
         self.policy = policy.eval()
         self.context_length = int(context or cfg.context)
         lo, hi = int(cfg.min_context), int(cfg.context)
-        if self.context_length > RING_CAPACITY:
+        if self.context_length > MAX_CONTEXT:
             raise ValueError(f"context {self.context_length} is longer than the policy system's "
-                             f"{RING_CAPACITY}-frame ring buffer")
+                             f"{MAX_CONTEXT}-frame ring buffer")
         if not lo <= self.context_length <= hi:
             raise ValueError(f"context {self.context_length} is outside this checkpoint's trained range "
                              f"{lo}..{hi}" + ("" if lo < hi else " (trained with a fixed history)"))
         self.n_action_steps = int(n_action_steps or cfg.n_action_steps)
-        chunk = policy.chunk_length(self.context_length)
-        start = policy.action_start(self.context_length)
+        self.window = cfg.window(self.context_length)  # which frames it denoises from, and the chunk's layout
+        chunk, start = self.window.chunk_length, self.window.action_start
         if start + self.n_action_steps > chunk:
             raise ValueError(f"n_action_steps {self.n_action_steps} runs past the chunk ({chunk} actions, "
                              f"the current one at index {start})")
         self.verify = int(verify)
         self.num_inference_steps = num_inference_steps
+        self.on_frame = on_frame
         self.frame_dim = int(policy.frame_dim)
         self.action_dim = int(policy.action_dim)
         self.obs_keys = list(policy.obs_keys())
-        self.chunk_start = start
         self.encoded_frames = 0  # diagnostics only (counts encoder calls in this process)
         self._supplied = None  # what pending_request prepared for the next tick (batched evaluation)
 
@@ -86,10 +103,10 @@ class DiffusionPolicySystem(LeafSystem):
                 dim = policy.proprio_dim if key == "proprio" else policy.state_dim
                 self._inputs[key] = self.DeclareVectorInputPort(key, dim)
         a = self.action_dim
-        self._ring = self.DeclareDiscreteState(RING_CAPACITY * self.frame_dim)
+        self._ring = self.DeclareDiscreteState(MAX_CONTEXT * self.frame_dim)
         self._count = self.DeclareDiscreteState(1)
         self._queue = self.DeclareDiscreteState(self.n_action_steps * a + 1)  # actions, then #taken
-        self._executed = self.DeclareDiscreteState(RING_CAPACITY * a)
+        self._executed = self.DeclareDiscreteState(MAX_CONTEXT * a)
         self._action = self.DeclareDiscreteState(a)
         self._trial = self.DeclareDiscreteState(3)  # noise seed, replans so far, invalid actions
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
@@ -113,20 +130,14 @@ class DiffusionPolicySystem(LeafSystem):
     def frames_seen(self, context) -> int:
         return int(context.get_discrete_state(self._count).get_value()[0])
 
-    def window(self, context, m: int | None = None) -> np.ndarray:
-        """The m x frame_dim embeddings the denoiser gets now (oldest first, start padded)."""
-        m = m or self.context_length
-        count = self.frames_seen(context)
-        ring = context.get_discrete_state(self._ring).get_value().reshape(RING_CAPACITY, self.frame_dim)
-        times = np.maximum(np.arange(count - m, count), 0)
-        return ring[times % RING_CAPACITY]
-
     # ---- the periodic update ----------------------------------------------------------------------
     def _read_frame(self, context) -> dict:
         frame = {}
         for key, port in self._inputs.items():
             value = port.Eval(context)
             frame[key] = np.array(value.data[:, :, :3]) if key.endswith("_image") else np.asarray(value, np.float32)
+        if self.on_frame is not None:
+            self.on_frame(frame)
         return frame
 
     def _generator(self, seed: int, replan: int) -> torch.Generator:
@@ -145,11 +156,11 @@ class DiffusionPolicySystem(LeafSystem):
         count = self.frames_seen(context)
         embedding = self._encode(context)
         ring = context.get_discrete_state(self._ring).get_value().copy()
-        slot = count % RING_CAPACITY
+        slot = count % MAX_CONTEXT
         ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
         window = self._window_from(ring, count + 1)
         trial = context.get_discrete_state(self._trial).get_value()
-        shape = (self.policy.chunk_length(self.context_length), self.action_dim)
+        shape = (self.window.chunk_length, self.action_dim)
         noise = torch.randn(shape, generator=self._generator(int(trial[0]), int(trial[1])))
         self._supplied = {"count": count, "embedding": embedding}
         return {"window": window, "noise": noise}
@@ -167,7 +178,7 @@ class DiffusionPolicySystem(LeafSystem):
             supplied = None
         embedding = supplied["embedding"] if supplied is not None else self._encode(context)
         ring = state.get_mutable_discrete_state(self._ring).get_mutable_value()
-        slot = count % RING_CAPACITY
+        slot = count % MAX_CONTEXT
         ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
         count += 1
         state.get_mutable_discrete_state(self._count).SetFromVector([float(count)])
@@ -181,7 +192,8 @@ class DiffusionPolicySystem(LeafSystem):
                 window = torch.from_numpy(self._window_from(ring, count)).float()
                 chunk = self._sample(window, context, int(trial[0]), int(trial[1]), count)
             trial[1] += 1
-            steps = chunk[self.chunk_start : self.chunk_start + self.n_action_steps]
+            start = self.window.action_start
+            steps = chunk[start : start + self.n_action_steps]
             queue[:-1] = steps.reshape(-1)
             queue[-1] = 0
         action = queue[int(queue[-1]) * a : (int(queue[-1]) + 1) * a].copy()
@@ -192,13 +204,13 @@ class DiffusionPolicySystem(LeafSystem):
         action = project_action_rotation(action)
         state.get_mutable_discrete_state(self._action).SetFromVector(action)
         executed = state.get_mutable_discrete_state(self._executed).get_mutable_value()
-        slot = (count - 1) % RING_CAPACITY
+        slot = (count - 1) % MAX_CONTEXT
         executed[slot * a : (slot + 1) * a] = action
 
     def _window_from(self, ring: np.ndarray, count: int) -> np.ndarray:
-        m = self.context_length
-        times = np.maximum(np.arange(count - m, count), 0)
-        return ring.reshape(RING_CAPACITY, self.frame_dim)[times % RING_CAPACITY]
+        """The m x frame_dim embeddings ending at the newest of `count` frames (oldest first, start padded)."""
+        times = self.window.obs_rows(count - 1, 0, count - 1)
+        return ring.reshape(MAX_CONTEXT, self.frame_dim)[times % MAX_CONTEXT]
 
     def _sample(self, window: torch.Tensor, context, seed: int, replan: int, count: int) -> np.ndarray:
         generator = self._generator(seed, replan)
@@ -206,19 +218,24 @@ class DiffusionPolicySystem(LeafSystem):
             chunk = self.policy.predict_from_embeddings(window, generator=generator,
                                                         num_inference_steps=self.num_inference_steps)
             return chunk.detach().cpu().numpy()
-        # Past-token verification: sample K chunks, keep the one whose predicted past actions best
-        # match the actions actually executed at those times.
         batch = window[None].expand(self.verify, -1, -1)
         chunks = self.policy.predict_from_embeddings(batch, generator=generator,
                                                      num_inference_steps=self.num_inference_steps)
         chunks = chunks.detach().cpu().numpy()
-        known = min(self.chunk_start, count - 1)  # executed actions before the newest frame
+        known = min(self.window.action_start, count - 1)  # actions executed before the newest frame
+        ring = context.get_discrete_state(self._executed).get_value().reshape(MAX_CONTEXT, self.action_dim)
+        executed = ring[np.arange(count - 1 - known, count - 1) % MAX_CONTEXT]
+        return chunks[self.choose_chunk(chunks, executed)]
+
+    def choose_chunk(self, chunks: np.ndarray, executed: np.ndarray) -> int:
+        """Past-token verification: of K sampled chunks (K x L x A), the index of the one whose predicted
+        past actions best match (least squares) `executed`, the actions executed at the frames before
+        the newest one (n x A, oldest first; the last min(n, window.action_start) of them count).
+        0 when nothing was executed yet."""
+        start = self.window.action_start
+        known = min(start, len(executed))
         if known <= 0:
-            return chunks[0]
-        a = self.action_dim
-        executed = context.get_discrete_state(self._executed).get_value().reshape(RING_CAPACITY, a)
-        times = np.arange(count - 1 - known, count - 1)
-        actual = executed[times % RING_CAPACITY]
-        predicted = chunks[:, self.chunk_start - known : self.chunk_start]
-        errors = ((predicted - actual[None]) ** 2).sum(axis=(1, 2))
-        return chunks[int(np.argmin(errors))]
+            return 0
+        predicted = np.asarray(chunks)[:, start - known : start]
+        errors = ((predicted - np.asarray(executed)[None, -known:]) ** 2).sum(axis=(1, 2))
+        return int(np.argmin(errors))

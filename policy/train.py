@@ -6,10 +6,10 @@ under `torchrun` (DistributedDataParallel; NCCL on GPUs, gloo on CPU): every ran
 of the global batch from its own random stream, all ranks share m; rank 0 validates and writes.
 
 Config precedence: dataclass defaults < preset < `--config FILE` (YAML, sections `policy:`/`train:`)
-< command-line flags. The config actually used is written to OUT/config.yaml and OUT/config.json.
+< command-line flags (generated from the config fields: policy/flags.py). The config actually used is written to OUT/config.yaml and OUT/config.json.
 
 `--dry-run` builds the model on the meta device (no memory, no dataset needed: the task's dims come
-from `--data` when given, else from the small table `config.TASK_DIMS`) and prints one JSON line
+from `--data` when given, else from the task registry, `lcdp.envs.get_task(TASK).spec`) and prints one JSON line
 `{"encoder_params", "denoiser_params", "total_params"}`.
 
 State policies (`--obs state`) condition on [state, proprio] per frame.
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import math
 import os
@@ -36,84 +35,10 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointError
-from .config import ARCHS, HISTORIES, OBS_TYPES, PREDICTION_TYPES, PRESETS, TASK_DIMS, DEFAULT_CAMERAS, DEFAULT_IMAGE_SHAPE, \
-    ConfigError, RunConfig
+from .config import ConfigError, RunConfig
+from .flags import add_arguments, build_config
 
-# flag -> (section, field)
-_FLAG_FIELDS = {
-    "task": ("train", "task"), "data": ("train", "data"), "arch": ("policy", "arch"), "preset": ("policy", "preset"),
-    "obs": ("policy", "obs"), "context": ("policy", "context"), "past": ("policy", "past"),
-    "history": ("train", "history"), "min_context": ("policy", "min_context"), "steps": ("train", "steps"),
-    "batch_size": ("train", "batch_size"), "device": ("train", "device"), "seed": ("train", "seed"),
-    "out": ("train", "out"), "encoder_from": ("train", "encoder_from"), "freeze_encoder": ("train", "freeze_encoder"),
-    "lr": ("train", "lr"), "warmup_steps": ("train", "warmup_steps"), "val_every": ("train", "val_every"),
-    "log_every": ("train", "log_every"), "workers": ("train", "workers"), "val_ratio": ("train", "val_ratio"),
-    "sprinkle_p": ("train", "sprinkle_p"), "val_windows": ("train", "val_windows"),
-    "action_val_windows": ("train", "action_val_windows"), "num_inference_steps": ("policy", "num_inference_steps"),
-    "embedding_cache": ("train", "embedding_cache"), "weight_decay": ("train", "weight_decay"),
-    "grad_clip": ("train", "grad_clip"), "prediction": ("policy", "prediction_type"),
-}
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    a = parser.add_argument
-    a("--task", choices=sorted(TASK_DIMS), help="task name; must match the dataset's (optional with --data)")
-    a("--data", help="path of the lcdp dataset (zarr)")
-    a("--arch", choices=ARCHS)
-    a("--preset", choices=PRESETS, help="paper: the paper's sizes; tiny: a few M parameters for CPU")
-    a("--obs", choices=OBS_TYPES, help="image: cameras + proprio; state: privileged state + proprio")
-    a("--context", type=int, help="observation context T_o (frames)")
-    a("--past", help="past-action prediction: 'full' (T_o) or 'short:K'")
-    a("--history", choices=HISTORIES, help="variable-history schedule (Algorithm 1)")
-    a("--min-context", type=int, help="shortest context c for variable history")
-    a("--sprinkle-p", type=float, help="random-sprinkle probability of T_o (0.8)")
-    a("--steps", type=int)
-    a("--batch-size", type=int, help="global batch size (split across DDP ranks)")
-    a("--lr", type=float)
-    a("--weight-decay", type=float)
-    a("--warmup-steps", type=int)
-    a("--grad-clip", type=float)
-    a("--val-every", type=int, help="validate and checkpoint every K steps")
-    a("--val-ratio", type=float, help="fraction of episodes held out for validation")
-    a("--val-windows", type=int)
-    a("--action-val-windows", type=int)
-    a("--num-inference-steps", type=int, help="DDIM steps at inference (10)")
-    a("--prediction", choices=PREDICTION_TYPES, help="denoiser target: epsilon (the paper's) or sample (the clean chunk)")
-    a("--log-every", type=int)
-    a("--workers", type=int, help="background threads loading batches")
-    a("--device", help="auto | cpu | cuda | cuda:N")
-    a("--threads", type=int, help="torch CPU threads (default: torch's choice; 1 is best on a busy machine)")
-    a("--seed", type=int)
-    a("--out", help="run directory (checkpoints, metrics, config)")
-    a("--config", help="YAML file with sections policy: and train:")
-    a("--resume", action="store_true", help="continue the run in --out from its latest checkpoint")
-    a("--encoder-from", help="checkpoint whose observation encoder initialises this policy's")
-    a("--freeze-encoder", action="store_true", default=None, help="freeze that encoder (cached embeddings)")
-    a("--no-embedding-cache", dest="embedding_cache", action="store_false", default=None,
-      help="with a frozen encoder, compute embeddings on the fly instead of caching them")
-    a("--stop-after", type=int, help="stop (as if interrupted) after this step; for testing --resume")
-    a("--dry-run", action="store_true", help="print parameter counts as one JSON line and exit")
-
-
-def build_config(args: argparse.Namespace) -> RunConfig:
-    cfg = RunConfig.from_yaml(args.config) if getattr(args, "config", None) else RunConfig()
-    if getattr(args, "resume", False) and getattr(args, "out", None) and (Path(args.out) / "config.json").is_file():
-        cfg = RunConfig.from_dict(json.loads((Path(args.out) / "config.json").read_text()), f"{args.out}/config.json")
-    for flag, (section, name) in _FLAG_FIELDS.items():
-        value = getattr(args, flag, None)
-        if value is not None:
-            setattr(getattr(cfg, section), name, value)
-    cfg.train.resume = bool(getattr(args, "resume", False))
-    if cfg.train.history == "fixed":
-        if cfg.policy.min_context not in (None, cfg.policy.context):
-            print(f"note: --history fixed ignores --min-context {cfg.policy.min_context}", file=sys.stderr)
-        cfg.policy.min_context = cfg.policy.context
-    elif cfg.policy.min_context is None:
-        cfg.policy.min_context = 1
-    cfg.policy = cfg.policy.resolved()
-    cfg.train.validate()
-    return cfg
-
+__all__ = ["add_arguments", "build_config", "dry_run", "run", "train", "train_from_argv"]
 
 def dry_run(cfg: RunConfig) -> dict:
     from .policy import DiffusionPolicy
@@ -124,10 +49,11 @@ def dry_run(cfg: RunConfig) -> dict:
 
         task = task_spec_from_attrs(Dataset(cfg.train.data).attrs)
     elif cfg.train.task:
-        task = {"task": cfg.train.task, "dims": dict(TASK_DIMS[cfg.train.task]), "cameras": list(DEFAULT_CAMERAS),
-                "image_shape": list(DEFAULT_IMAGE_SHAPE)}
+        from .policy import registered_task_spec
+
+        task = registered_task_spec(cfg.train.task)
     else:
-        raise ConfigError("--dry-run needs --task (dims from the built-in table) or --data")
+        raise ConfigError("--dry-run needs --task (dims from the task registry) or --data")
     with torch.device("meta"):
         policy = DiffusionPolicy(cfg.policy, task)
     return policy.param_counts()

@@ -1,4 +1,5 @@
-"""DiffusionPolicySystem: the embedding ring buffer is exact, windows are the last T_o frames, bad contexts are refused."""
+"""DiffusionPolicySystem: the embedding ring buffer is exact, windows are the last T_o frames, bad contexts are
+refused, and past-token verification compares against the actions the system really executed."""
 
 import numpy as np
 import pytest
@@ -8,10 +9,10 @@ from pydrake.systems.framework import DiagramBuilder
 
 import lcdp.envs
 from lcdp.eval.runner import ClosedLoop, Trial
-from lcdp.policy.config import PolicyConfig
+from lcdp.policy.config import MAX_CONTEXT, PolicyConfig
 from lcdp.policy.policy import DiffusionPolicy
 from lcdp.policy.synthetic import task_meta
-from lcdp.policy.system import RING_CAPACITY, DiffusionPolicySystem, nearest_rotation
+from lcdp.policy.system import DiffusionPolicySystem, nearest_rotation
 
 torch.set_num_threads(1)
 T_O, N_STEPS, TICKS = 5, 3, 14
@@ -28,9 +29,10 @@ def image_policy():
 def episode(image_policy):
     """Run the system in the push-return scene; record what it read, what the denoiser got, what it did."""
     scene = lcdp.envs.make_scene("push-return", cameras=True)
+    frames, windows = [], []
     builder = DiagramBuilder()
     scene_sys = builder.AddSystem(scene.diagram)
-    system = builder.AddSystem(DiffusionPolicySystem(image_policy, n_action_steps=N_STEPS))
+    system = builder.AddSystem(DiffusionPolicySystem(image_policy, n_action_steps=N_STEPS, on_frame=frames.append))
     for name in ("overhead_image", "wrist_image", "proprio"):
         builder.Connect(scene_sys.GetOutputPort(name), system.GetInputPort(name))
     builder.Connect(system.GetOutputPort("action"), scene_sys.GetInputPort("action"))
@@ -42,9 +44,6 @@ def episode(image_policy):
     system_context = system.GetMyMutableContextFromRoot(context)
     system.reset_trial(system_context, seed=123, initial_action=scene.initial_action(ic))
 
-    frames, windows = [], []
-    read = system._read_frame
-    system._read_frame = lambda ctx: frames.append(read(ctx)) or frames[-1]
     predict = image_policy.predict_from_embeddings
 
     def spy(window, **kwargs):
@@ -100,7 +99,7 @@ def test_denoiser_receives_the_last_t_o_frames(image_policy, episode):
 
 def test_context_outside_the_trained_range_is_refused(image_policy):
     with pytest.raises(ValueError, match="ring buffer"):
-        DiffusionPolicySystem(image_policy, context=RING_CAPACITY + 1)
+        DiffusionPolicySystem(image_policy, context=MAX_CONTEXT + 1)
     with pytest.raises(ValueError, match="trained range"):
         DiffusionPolicySystem(image_policy, context=T_O - 1)
     variable = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=8, min_context=2),
@@ -133,16 +132,60 @@ def test_rotation_actions_leave_as_proper_rotations():
 def test_verify_keeps_the_chunk_whose_past_matches_what_was_executed():
     policy = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=4), task_meta()).eval()
     system = DiffusionPolicySystem(policy, verify=4)
-    context = system.CreateDefaultContext()
-    count = 6  # frames seen; actions executed at times 0..4
-    executed = np.zeros((RING_CAPACITY, 2))
-    executed[:5] = np.arange(10).reshape(5, 2) * 0.1
-    context.get_mutable_discrete_state(system._executed).SetFromVector(executed.reshape(-1))
-    start = system.chunk_start
-    chunks = torch.zeros(4, policy.chunk_length(4), 2)
+    start = system.window.action_start
+    assert start == 3 and system.window.chunk_length == policy.chunk_length(4)
+    executed = np.arange(10).reshape(5, 2) * 0.1  # actions executed at the five frames before the newest
+    chunks = np.zeros((4, system.window.chunk_length, 2))
     for j, offset in enumerate([0.3, 0.0, 0.2, 0.1]):  # sample 1 reproduces the executed past exactly
-        chunks[j, start - 3 : start] = torch.from_numpy(executed[2:5]).float() + offset
-        chunks[j, start:] = j
-    policy.predict_from_embeddings = lambda window, **kw: chunks[: window.shape[0]]
-    chosen = system._sample(torch.zeros(4, policy.frame_dim), context, seed=0, replan=1, count=count)
-    assert np.all(chosen[start:] == 1)
+        chunks[j, :start] = executed[-start:] + offset
+    assert system.choose_chunk(chunks, executed) == 1
+    # only the last `start` executed actions count; with fewer, only those
+    assert system.choose_chunk(chunks, np.vstack([executed[:1] + 5.0, executed])) == 1
+    chunks[3, start - 1] = [9.0, 9.0]  # one executed action: only the last past action is compared
+    assert system.choose_chunk(chunks, np.array([[9.0, 9.0]])) == 3
+    assert system.choose_chunk(chunks, executed[:0]) == 0  # nothing executed yet: the first sample
+
+
+class RecordingSystem(DiffusionPolicySystem):
+    """Records what verification was asked to choose from, through the public `choose_chunk`."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.choices = []
+
+    def choose_chunk(self, chunks, executed):
+        chosen = super().choose_chunk(chunks, executed)
+        self.choices.append((np.array(chunks), np.array(executed), chosen))
+        return chosen
+
+
+def test_verification_in_closed_loop_uses_the_executed_actions():
+    torch.manual_seed(1)
+    policy = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=4, num_inference_steps=2),
+                             task_meta()).eval()
+    scene = lcdp.envs.make_scene("push-return", cameras=False)
+    builder = DiagramBuilder()
+    scene_sys = builder.AddSystem(scene.diagram)
+    system = builder.AddSystem(RecordingSystem(policy, verify=3, n_action_steps=2))
+    for name in ("state", "proprio"):
+        builder.Connect(scene_sys.GetOutputPort(name), system.GetInputPort(name))
+    builder.Connect(system.GetOutputPort("action"), scene_sys.GetInputPort("action"))
+    simulator = Simulator(builder.Build())
+    context = simulator.get_mutable_context()
+    ic = scene.sample_initial_condition(np.random.default_rng(2), "right")
+    scene.set_initial_condition(context, ic)
+    system_context = system.GetMyMutableContextFromRoot(context)
+    system.reset_trial(system_context, seed=5, initial_action=scene.initial_action(ic))
+    outputs = []
+    simulator.Initialize()
+    for k in range(9):
+        simulator.AdvanceTo((k + 0.5) * scene.control_period)
+        outputs.append(np.array(system.GetOutputPort("action").Eval(system_context)))
+    start = system.window.action_start
+    assert len(system.choices) == 5  # replans at ticks 0, 2, 4, 6, 8
+    for replan, (chunks, executed, chosen) in enumerate(system.choices):
+        k = 2 * replan
+        assert chunks.shape == (3, system.window.chunk_length, 2)
+        np.testing.assert_array_equal(executed, np.array(outputs[k - min(start, k):k]).reshape(-1, 2))
+        np.testing.assert_allclose(outputs[k], chunks[chosen, start], rtol=1e-6)
+    assert system.invalid_actions(system_context) == 0

@@ -1,0 +1,77 @@
+"""Which frames and actions one sample covers: the window of a context length m, and its padding rule.
+
+Everything is an offset from the newest observed frame k (LeRobot calls these delta indices):
+
+    observations   o[k + d] for d in obs_offsets          = -m+1 .. 0
+    past actions   a[k + d] for d in past_action_offsets  = -P+1 .. 0   (P = min(m, T_p^past))
+    future actions a[k + d] for d in future_action_offsets =  1 .. L-P  (L = horizon_for(P))
+
+The denoised chunk is the past then the future actions (L in all); the action at the newest frame,
+the first one executed, sits at index `action_start` = P - 1. The training sampler, the policy and
+the LeafSystem all read their windows from here (`PolicyConfig.window(m)`), and all pad the same
+way (`edge_pad`): an index before the first frame (or after the last) repeats that frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import horizon_for
+
+
+def edge_pad(rows, first, last) -> np.ndarray:
+    """The padding rule: rows outside [first, last] are clamped to it (the first / last frame repeats)."""
+    return np.clip(rows, first, last)
+
+
+@dataclass(frozen=True)
+class Window:
+    """The window of context length `m` for a policy predicting `past` past actions (see module docstring)."""
+
+    m: int
+    past: int
+
+    @classmethod
+    def of(cls, m: int, past_horizon: int) -> "Window":
+        """The window of m frames when the policy predicts up to `past_horizon` (T_p^past) past actions."""
+        if m < 1:
+            raise ValueError(f"a window needs at least one frame, got m={m}")
+        return cls(int(m), min(int(m), int(past_horizon)))
+
+    @property
+    def chunk_length(self) -> int:
+        return horizon_for(self.past)
+
+    @property
+    def action_start(self) -> int:
+        """Index in the chunk of the action at the newest frame (the first one executed)."""
+        return self.past - 1
+
+    @property
+    def obs_offsets(self) -> np.ndarray:
+        return np.arange(-self.m + 1, 1)
+
+    @property
+    def past_action_offsets(self) -> np.ndarray:
+        return np.arange(-self.past + 1, 1)
+
+    @property
+    def future_action_offsets(self) -> np.ndarray:
+        return np.arange(1, self.chunk_length - self.past + 1)
+
+    @property
+    def action_offsets(self) -> np.ndarray:
+        """Offsets of the whole chunk: past, then future."""
+        return np.arange(-self.past + 1, self.chunk_length - self.past + 1)
+
+    def obs_rows(self, newest, first, last) -> np.ndarray:
+        """Frame rows of the window ending at `newest` (scalar or ... array -> ... x m), edge-padded to [first, last]."""
+        return edge_pad(np.asarray(newest)[..., None] + self.obs_offsets, np.asarray(first)[..., None],
+                        np.asarray(last)[..., None])
+
+    def action_rows(self, newest, first, last) -> np.ndarray:
+        """Action rows of the chunk of the window ending at `newest` (... x chunk_length), edge-padded."""
+        return edge_pad(np.asarray(newest)[..., None] + self.action_offsets, np.asarray(first)[..., None],
+                        np.asarray(last)[..., None])
