@@ -22,7 +22,8 @@ which gives exactly the paper's table for full past prediction (P = T_o): T_o = 
 10 -> 24; T_o a multiple of 4 -> T_o + 16. The future part is then 14..17 steps ("about 16"). With
 short past prediction (`short:k`) or variable history, P = min(m, T_p^past) and the same rule applies
 to P, so the chunk length may change from batch to batch (always a multiple of 4, which both UNets
-need for their two down-samplings).
+need for their two down-samplings). `PolicyConfig.window(m)` (window.py) gives the frame and action
+offsets, the chunk length and the first executed action of a window of m frames.
 """
 
 from __future__ import annotations

@@ -37,22 +37,16 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from ..envs.geometry import project_rotation
 from .config import MAX_CONTEXT
 
 
-def nearest_rotation(m: np.ndarray) -> np.ndarray:
-    """The rotation matrix nearest (Frobenius) to a 3 x 3 matrix."""
-    u, _, vt = np.linalg.svd(m)
-    d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
-
-
 def project_action_rotation(action: np.ndarray) -> np.ndarray:
-    """For 13-wide actions (xyz, row-major rotation, gripper), make the rotation part proper."""
+    """For 13-wide actions (xyz, row-major rotation, gripper), make the rotation part the nearest rotation."""
     if action.shape[-1] != 13:
         return action
     out = np.array(action, dtype=float, copy=True)
-    out[3:12] = nearest_rotation(out[3:12].reshape(3, 3)).reshape(9)
+    out[3:12] = project_rotation(out[3:12])[0].reshape(9)
     return out
 
 

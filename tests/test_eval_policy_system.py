@@ -12,7 +12,7 @@ from lcdp.eval.runner import ClosedLoop, Trial
 from lcdp.policy.config import MAX_CONTEXT, PolicyConfig
 from lcdp.policy.policy import DiffusionPolicy
 from lcdp.policy.synthetic import task_meta
-from lcdp.policy.system import DiffusionPolicySystem, nearest_rotation
+from lcdp.policy.system import DiffusionPolicySystem, project_action_rotation
 
 torch.set_num_threads(1)
 T_O, N_STEPS, TICKS = 5, 3, 14
@@ -120,13 +120,18 @@ def test_nan_action_ends_the_trial_as_invalid_action():
 
 def test_rotation_actions_leave_as_proper_rotations():
     rng = np.random.default_rng(0)
-    m = rng.normal(size=(3, 3))
-    r = nearest_rotation(m)
+    action = np.concatenate([[0.4, 0.0, 0.2], rng.normal(size=9), [0.05]])
+    out = project_action_rotation(action)
+    r = out[3:12].reshape(3, 3)
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
     assert np.linalg.det(r) == pytest.approx(1.0)
+    np.testing.assert_array_equal(out[[0, 1, 2, 12]], action[[0, 1, 2, 12]])
     q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     q *= np.sign(np.linalg.det(q))
-    np.testing.assert_allclose(nearest_rotation(q + 1e-3 * rng.normal(size=(3, 3))), q, atol=3e-3)
+    noisy = np.concatenate([[0.0] * 3, (q + 1e-3 * rng.normal(size=(3, 3))).reshape(9), [0.0]])
+    np.testing.assert_allclose(project_action_rotation(noisy)[3:12].reshape(3, 3), q, atol=3e-3)
+    planar = np.array([0.1, -0.2])
+    assert project_action_rotation(planar) is planar  # 2-wide actions have no rotation
 
 
 def test_verify_keeps_the_chunk_whose_past_matches_what_was_executed():
