@@ -18,12 +18,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "teleop": ("lcdp.teleop.cli", "collect demonstrations by keyboard or gamepad in Meshcat"),
     "train": ("lcdp.policy.train", "train a diffusion policy"),
     "eval": ("lcdp.eval.cli", "evaluate a checkpoint (or the expert) in simulation"),
-    "report": ("lcdp.eval.report", "plot success against context length"),
-    "sweep": ("lcdp.eval.sweep", "train and evaluate a grid of policies"),
-    "quickstart": ("lcdp.eval.quickstart", "a small end-to-end run on a CPU"),
-    "deploy": ("lcdp.eval.deploy", "run a policy against Drake's LCM hardware drivers"),
-    "sim-robot": ("lcdp.eval.sim_robot", "the robot side in simulation, over LCM"),
-    "bench": ("lcdp.eval.bench", "benchmarks: simulation, training and policy speed"),
+    "report": ("lcdp.eval.experiments.report", "plot success against context length"),
+    "sweep": ("lcdp.eval.experiments.sweep", "train and evaluate a grid of policies"),
+    "quickstart": ("lcdp.eval.experiments.quickstart", "a small end-to-end run on a CPU"),
+    "deploy": ("lcdp.eval.hardware.deploy", "run a policy against Drake's LCM hardware drivers"),
+    "sim-robot": ("lcdp.eval.hardware.sim_robot", "the robot side in simulation, over LCM"),
+    "bench": ("lcdp.eval.bench.cli", "benchmarks: simulation, training and policy speed"),
 }
 
 

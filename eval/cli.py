@@ -1,4 +1,8 @@
-"""`lcdp eval TASK --ckpt PATH | --policy expert`, and `lcdp eval merge OUT SHARD...`."""
+"""`lcdp eval TASK --ckpt PATH | --policy expert`, and `lcdp eval merge OUT SHARD...`.
+
+One subcommand per registered task (plugins included), all sharing the evaluation options, and
+`merge`. Building the parser reads the registry only (no Drake, no torch).
+"""
 
 from __future__ import annotations
 
@@ -6,47 +10,105 @@ import argparse
 import json
 from pathlib import Path
 
-from lcdp.eval.evaluate import EvalConfig, PolicySpec, evaluate, list_checkpoints, make_pool, merge
-from lcdp.eval.metrics import markdown_table
-from lcdp.eval.runner import DEFAULT_TRIAL_SEED
+from lcdp.eval.config import DEFAULT_TRIAL_SEED, POLICY_KINDS, EvalConfig, PolicySpec
+
+
+def _evaluation_options() -> argparse.ArgumentParser:
+    """The options of `lcdp eval TASK` (a parent parser shared by every task's subcommand)."""
+    parser = argparse.ArgumentParser(add_help=False)
+    a = parser.add_argument
+    a("--ckpt", help="a checkpoint folder, or a run folder: every checkpoint it saved")
+    a("--policy", choices=POLICY_KINDS, default=None,
+      help="`expert` scores the scripted expert through the same path (default: checkpoint)")
+    a("--trials", type=int, default=200)
+    a("--seed", type=int, default=DEFAULT_TRIAL_SEED,
+      help=f"first trial seed (default {DEFAULT_TRIAL_SEED}, disjoint from datagen's)")
+    a("--workers", type=int, default=1, help="simulation processes (spawned)")
+    a("--device", default="cpu", help="torch device of the policy")
+    a("--context", type=int, default=None, help="context length to run (variable-history checkpoints)")
+    a("--n-action-steps", type=int, default=None, help="actions executed per replanning (default: the checkpoint's, 8)")
+    a("--verify", type=int, default=0, help="past-token verification: sample K chunks, keep the best match")
+    a("--videos", type=int, default=0, help="write videos of the first K trials")
+    a("--meshcat-html", type=int, default=0, help="write Meshcat recordings of the first K trials")
+    a("--out", default=None, help="output folder (default: runs/eval/TASK-POLICY)")
+    a("--resume", action="store_true", help="run only the trials not yet recorded in --out")
+    a("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
+    a("--time-limit", type=float, default=None,
+      help="end trials earlier than the task's limit (quick checks only; recorded in the summary)")
+    a("--batch", type=int, default=1,
+      help="checkpoint policies: trials each worker runs side by side, sampled in one denoiser batch")
+    a("--threads", type=int, default=1, help="torch threads per process (0: torch's default)")
+    a("--quiet", action="store_true")
+    return parser
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from lcdp.envs import TASKS
+
     parser.description = (
         "Evaluate a checkpoint (or a training run's checkpoints, or the scripted expert) in simulation. "
-        "Memory tasks run half the trials per spawn side. `lcdp eval merge OUT SHARD_DIR...` combines shards."
+        "Memory tasks run half the trials per spawn side. `lcdp eval merge OUT SHARD...` combines shards. "
+        "`lcdp eval TASK --help` for the options."
     )
-    parser.add_argument("task", help="push-t | push-return | grasp-return, or `merge`")
-    parser.add_argument("paths", nargs="*", help="with `merge`: the output folder, then the shard folders")
-    parser.add_argument("--ckpt", help="a checkpoint folder, or a run folder: every checkpoint it saved")
-    parser.add_argument("--policy", choices=["checkpoint", "expert"], default=None,
-                        help="`expert` scores the scripted expert through the same path (default: checkpoint)")
-    parser.add_argument("--trials", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=DEFAULT_TRIAL_SEED,
-                        help=f"first trial seed (default {DEFAULT_TRIAL_SEED}, disjoint from datagen's)")
-    parser.add_argument("--workers", type=int, default=1, help="simulation processes (spawned)")
-    parser.add_argument("--device", default="cpu", help="torch device of the policy")
-    parser.add_argument("--context", type=int, default=None, help="context length to run (variable-history checkpoints)")
-    parser.add_argument("--n-action-steps", type=int, default=None, help="actions executed per replanning (default: the checkpoint's, 8)")
-    parser.add_argument("--verify", type=int, default=0, help="past-token verification: sample K chunks, keep the best match")
-    parser.add_argument("--videos", type=int, default=0, help="write videos of the first K trials")
-    parser.add_argument("--meshcat-html", type=int, default=0, help="write Meshcat recordings of the first K trials")
-    parser.add_argument("--out", default=None, help="output folder (default: runs/eval/TASK-POLICY)")
-    parser.add_argument("--resume", action="store_true", help="run only the trials not yet recorded in --out")
-    parser.add_argument("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
-    parser.add_argument("--time-limit", type=float, default=None,
-                        help="end trials earlier than the task's limit (quick checks only; recorded in the summary)")
-    parser.add_argument("--batch", type=int, default=1,
-                        help="checkpoint policies: trials each worker runs side by side, sampled in one denoiser batch")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per process (0: torch's default)")
-    parser.add_argument("--quiet", action="store_true")
+    sub = parser.add_subparsers(dest="command", required=True, title="tasks, and merge")
+    common = _evaluation_options()
+    for name in TASKS.names():
+        task = TASKS[name]
+        about = f"Evaluate a policy on {name}" + (f": {task.description}." if task.description else ".")
+        sub.add_parser(name, parents=[common], help=(task.description or about).replace("%", "%%"),
+                       description=about).set_defaults(task=name)
+    merge = sub.add_parser("merge", help="combine the trial records of shards into one evaluation",
+                           description="Combine the trial records of shards (eval folders or trials*.jsonl "
+                           "files of one task) into OUT/trials.jsonl and OUT/summary.json.")
+    merge.add_argument("out", metavar="OUT", help="output folder of the merged evaluation")
+    merge.add_argument("shards", metavar="SHARD", nargs="+", help="an eval folder or a trials*.jsonl file")
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    i, _, n = text.partition("/")
+    try:
+        return int(i), int(n or 1)
+    except ValueError:
+        raise ValueError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
+
+
+def policy_specs(args: argparse.Namespace) -> list[PolicySpec]:
+    """The expert, or every checkpoint `--ckpt` names (one folder, or the checkpoints a run saved)."""
+    if (args.policy or "checkpoint") == "expert":
+        return [PolicySpec(kind="expert")]
+    if not args.ckpt:
+        raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")
+    try:  # TEMPORARY shim, delete before the final commit
+        from lcdp.policy.checkpoint import list_checkpoints
+    except ImportError:
+        from lcdp.eval._tmp_list_checkpoints import list_checkpoints
+
+    return [PolicySpec(kind="checkpoint", ckpt=str(ckpt), device=args.device, context=args.context,
+                       n_action_steps=args.n_action_steps, verify=args.verify)
+            for ckpt in list_checkpoints(args.ckpt)]
+
+
+def eval_configs(args: argparse.Namespace) -> tuple[Path, list[EvalConfig]]:
+    """The output folder and one EvalConfig per policy (a run's checkpoints each get a subfolder)."""
+    specs = policy_specs(args)
+    name = "expert" if specs[0].kind == "expert" else Path(args.ckpt).name
+    out = Path(args.out) if args.out else Path("runs/eval") / f"{args.task}-{name}"
+    shard = parse_shard(args.shard)
+    configs = [EvalConfig(task=args.task, policy=spec, out=str(out if len(specs) == 1 else out / spec.name),
+                          trials=args.trials, seed=args.seed, workers=args.workers, videos=args.videos,
+                          meshcat_html=args.meshcat_html, resume=args.resume, shard=shard,
+                          progress=not args.quiet, time_limit=args.time_limit, batch=args.batch)
+               for spec in specs]
+    return out, configs
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.task == "merge":
-        if len(args.paths) < 2:
-            raise ValueError("usage: lcdp eval merge OUT SHARD_DIR [SHARD_DIR ...]")
-        summary = merge(args.paths[0], args.paths[1:])
+    from lcdp.eval.metrics import markdown_table
+
+    if args.command == "merge":
+        from lcdp.eval.merge import merge
+
+        summary = merge(args.out, args.shards)
         print(markdown_table(summary))
         print(json.dumps(summary))
         return 0
@@ -54,40 +116,24 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    kind = args.policy or "checkpoint"
-    if kind == "checkpoint" and not args.ckpt:
-        raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")
-    i, _, n = args.shard.partition("/")
-    try:
-        shard = (int(i), int(n or 1))
-    except ValueError:
-        raise ValueError(f"--shard {args.shard!r}: expected i/n, e.g. 0/4") from None
-    ckpts = [None] if kind == "expert" else list_checkpoints(args.ckpt)
-    default_out = Path("runs/eval") / f"{args.task}-{'expert' if kind == 'expert' else Path(args.ckpt).name}"
-    out = Path(args.out) if args.out else default_out
+    out, configs = eval_configs(args)
+    from lcdp.eval.evaluate import best_of, evaluate
+    from lcdp.eval.workers import make_pool
+
     pool = make_pool(args.workers)
-    results = []
+    summaries = []
     try:
-        for ckpt in ckpts:
-            spec = PolicySpec(kind, str(ckpt) if ckpt else None, args.device, args.context, args.n_action_steps,
-                              args.verify)
-            folder = out if len(ckpts) == 1 else out / Path(ckpt).name
-            config = EvalConfig(args.task, spec, str(folder), args.trials, args.seed, args.workers, args.videos,
-                                args.meshcat_html, args.resume, shard, not args.quiet, args.time_limit, args.batch)
-            summary = evaluate(config, pool)
-            results.append(summary)
-            print(markdown_table(summary))
+        for config in configs:
+            summaries.append(evaluate(config, pool))
+            print(markdown_table(summaries[-1]))
     finally:
         pool.shutdown(cancel_futures=True)
-    if len(results) == 1:
-        final = results[0]
+    if len(summaries) == 1:
+        final = summaries[0]
         print(f"records: {out / 'trials.jsonl'}   summary: {out / 'summary.json'}")
     else:
-        best = max(results, key=lambda s: (s["metrics"]["task_success"]["rate"], s["policy"]))
-        final = {"task": args.task, "checkpoints": results, "best": best["policy"], "metrics": best["metrics"],
-                 "per_mode": best["per_mode"]}
-        (out / "summary.json").write_text(json.dumps(final, indent=2))
-        print(f"best checkpoint: {best['policy']} (task success {best['metrics']['task_success']['rate']:.3f}); "
+        final = best_of(args.task, summaries, out)
+        print(f"best checkpoint: {final['best']} (task success {final['metrics']['task_success']['rate']:.3f}); "
               f"all: {out / 'summary.json'}")
     print(json.dumps(final))
     return 0

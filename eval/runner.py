@@ -25,12 +25,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 import lcdp.envs
+from lcdp.envs.monitor import episode_outcome
 from lcdp.envs.scene import rgb
-
-# Trial seeds start here by default: datagen's default seeds count up from 0, so the two never meet
-# for datasets under a million episodes.
-DEFAULT_TRIAL_SEED = 1_000_000
-
 
 @dataclass(frozen=True)
 class Trial:
@@ -87,6 +83,7 @@ class ClosedLoop:
         lowdim: dict[str, list] = {"proprio": [], "state": [], "action": []}
         reason = None
         steps = 0
+        limit = int(round((time_limit or spec.time_limit) / scene.control_period))
         try:
             self.context.SetTime(0.0)
             self.diagram.SetDefaultContext(self.context)
@@ -97,7 +94,6 @@ class ClosedLoop:
             if self.meshcat is not None:
                 self.meshcat.Delete("/drake/visualizer")
             self.simulator.Initialize()
-            limit = int(round((time_limit or spec.time_limit) / scene.control_period))
             while steps < limit:
                 obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
                 scene.update_monitor(monitor, self.context.get_time(), obs)
@@ -127,20 +123,18 @@ class ClosedLoop:
             final_state = [round(float(v), 6) for v in self._scene_output("state")]
         except Exception:
             final_state = None
-        outcome = monitor.outcome()
-        aborted = reason is not None  # invalid_action or simulator_error: the trial counts as failed
-        if not aborted:
-            reason = monitor.failure_reason or (None if outcome["task_success"] else "timeout")
-        success = bool(outcome["task_success"]) and not aborted
+        # invalid_action or simulator_error abort the trial (a failure); the loop's own limit is a
+        # whole number of policy periods
+        outcome = episode_outcome(monitor, self.context.get_time(), limit * scene.control_period, aborted=reason)
         record = {
             "trial": trial.index,
             "seed": trial.seed,
             "mode": trial.mode,
-            "task_success": success,
-            "manipulation_completion": bool(outcome.get("manipulation_completion", outcome["task_success"]))
-            and not aborted,
+            "task_success": bool(outcome["task_success"]),
+            "manipulation_completion": bool(outcome["manipulation_completion"]),
             "events": outcome["events"],
-            "failure_reason": None if success else reason,
+            "failure_reason": outcome["failure_reason"],
+            **({"coverage": outcome["coverage"]} if "coverage" in outcome else {}),
             "sim_time": round(self.context.get_time(), 3),
             "wall_time": round(time.time() - started, 3),
             "initial_condition": ic.to_dict(),

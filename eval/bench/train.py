@@ -9,22 +9,26 @@ is reported separately. Prints a table, then one JSON line.
 
 from __future__ import annotations
 
+import argparse
 import json
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
+from lcdp.eval.bench import DEFAULT_TASK
 
 
-def _sync(device: torch.device) -> None:
+def _sync(device) -> None:
+    import torch
+
     if device.type == "cuda":
         torch.cuda.synchronize(device)
 
 
 def _time_steps(policy, src, batch_size, context, steps, warmup, device, random_crop, seed) -> float:
-    from .data import STREAM_BATCH, step_rng, to_torch
+    import torch
+
+    from lcdp.policy.data import STREAM_BATCH, step_rng, to_torch
 
     params = [p for p in policy.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=1e-4)
@@ -47,7 +51,7 @@ def _time_steps(policy, src, batch_size, context, steps, warmup, device, random_
     return batch_size * steps / (time.perf_counter() - start)
 
 
-def bench_train(task: str = "push-return", data: str | Path | None = None, preset: str = "tiny",
+def bench_train(task: str = DEFAULT_TASK, data: str | Path | None = None, preset: str = "tiny",
                 arch: str = "unet_xattn", context: int = 20, batch_size: int = 8, steps: int = 10,
                 warmup: int = 2, device: str = "auto", seed: int = 0, n_episodes: int = 4,
                 episode_length: int = 60, print_table: bool = True) -> dict:
@@ -56,18 +60,21 @@ def bench_train(task: str = "push-return", data: str | Path | None = None, prese
     data: an lcdp dataset; None builds a synthetic one (128x128 images, `n_episodes` x
     `episode_length` frames) in a temporary directory. Returns the figures printed as the JSON line.
     """
-    from ..datagen.dataset import Dataset
-    from .config import PolicyConfig
-    from .data import WindowSource, check_dataset, load_or_build_cache, lowdim_stats
-    from .policy import DiffusionPolicy, task_spec_from_attrs
-    from .synthetic import make_dataset
+    import torch
+
+    from lcdp.datagen.dataset import Dataset
+    from lcdp.envs import get_task
+    from lcdp.policy.config import PolicyConfig
+    from lcdp.policy.data import WindowSource, check_dataset, load_or_build_cache, lowdim_stats
+    from lcdp.policy.policy import DiffusionPolicy, task_spec_from_attrs
+    from lcdp.policy.synthetic import make_dataset
 
     dev = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else ("cpu" if device == "auto" else device))
     tmp = None
     if data is None:
         tmp = tempfile.TemporaryDirectory(prefix="lcdp-bench-")
         data = make_dataset(Path(tmp.name) / "bench.zarr", n_episodes=n_episodes, length=max(episode_length, context),
-                            image_size=128, task=task, proprio_dim=13 if task == "grasp-return" else 2)
+                            image_size=128, task=task, proprio_dim=get_task(task).spec.dims["proprio"])
     try:
         ds = Dataset(data)
         torch.manual_seed(seed)
@@ -86,8 +93,6 @@ def bench_train(task: str = "push-return", data: str | Path | None = None, prese
         cache_s = time.perf_counter() - t0
         cached_src = WindowSource(ds, eps, policy.obs_keys(), policy.cfg.past_horizon, policy.crop, image_emb=emb)
         cached = _time_steps(policy, cached_src, batch_size, context, steps, warmup, dev, False, seed)
-        if tmp is None:
-            pass  # keep the cache beside a real dataset: the next frozen run reuses it
         result = {
             "bench": "train", "task": ds.attrs.get("task"), "arch": arch, "preset": preset, "context": context,
             "batch_size": batch_size, "steps": steps, "device": str(dev),
@@ -110,13 +115,15 @@ def bench_train(task: str = "push-return", data: str | Path | None = None, prese
     return result
 
 
-def add_arguments(parser) -> None:
-    """Flags for a `lcdp bench train` subcommand (for the bench CLI to reuse)."""
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from lcdp.envs import TASKS
+    from lcdp.policy.config import ARCHS, PRESETS
+
     a = parser.add_argument
-    a("--task", default="push-return")
-    a("--data", default=None)
-    a("--preset", choices=["tiny", "paper"], default="tiny")
-    a("--arch", choices=["unet_film", "unet_xattn", "dit"], default="unet_xattn")
+    a("--task", default=DEFAULT_TASK, choices=TASKS.names(), help="the synthetic data's task (without --data)")
+    a("--data", default=None, help="an lcdp dataset (default: a synthetic one, in a temporary folder)")
+    a("--preset", choices=PRESETS, default="tiny")
+    a("--arch", choices=ARCHS, default="unet_xattn")
     a("--context", type=int, default=20)
     a("--batch-size", type=int, default=8)
     a("--steps", type=int, default=10)
@@ -130,11 +137,3 @@ def run(args) -> int:
                 batch_size=args.batch_size, steps=args.steps, warmup=args.warmup, device=args.device, seed=args.seed)
     return 0
 
-
-if __name__ == "__main__":
-    import argparse
-    import sys
-
-    p = argparse.ArgumentParser(prog="lcdp bench train")
-    add_arguments(p)
-    sys.exit(run(p.parse_args()))

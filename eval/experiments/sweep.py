@@ -1,27 +1,39 @@
-"""`lcdp sweep CONFIG.yaml`: a grid of (data scale, architecture, context, history, seed) cells.
+"""`lcdp sweep CONFIG.yaml`: a grid of (data scale, architecture, observations, context, history, seed) cells.
 
-Each cell is trained with `lcdp train`, its checkpoints are evaluated with `lcdp eval`, and the
-best checkpoint's metrics are its result. Datasets are generated once per data scale with
-`lcdp datagen`. Finished cells (an eval `summary.json` present) are skipped on a re-run, so a
-killed sweep continues where it stopped. Results: OUT/results.json (SPEC §9), results.csv,
-results.md and the plots of `lcdp report`.
+Each cell's training config is a `RunConfig` written to OUT/cells/CELL/train.yaml and trained with
+`lcdp train --config` it; its checkpoints are evaluated with `lcdp eval`, and the best checkpoint's
+metrics are its result. Datasets are generated once per data scale with `lcdp datagen`. Finished
+cells (an eval `summary.json` present) are skipped on a re-run, so a killed sweep continues where it
+stopped. Results: OUT/results.json (SPEC §9), results.csv, results.md and the plots of `lcdp report`.
 
-`--print-commands` prints the shell lines instead (datagen first, then one `lcdp train ...; lcdp
-eval ...` line per cell) for a cluster scheduler; `--collect` gathers their outputs into the table.
+`--print-commands` writes the cells' train.yaml files and prints the shell lines instead (datagen
+first, then one `lcdp train --config ...; lcdp eval ...` line per cell) for a cluster scheduler;
+`--collect` gathers their outputs into the table.
 
-Config (YAML):
+Config (YAML; the shipped grids are in eval/experiments/sweeps/):
     task: grasp-return
     out: runs/sweep-grasp
     data: {n: [12, 24, 48], seed: 0, images: false, workers: 2}
-    train: {arch: [unet_xattn], obs: state, preset: tiny, context: [4, 8, 48], history: [fixed],
-            seeds: [0], steps: 2000, batch_size: 64, extra: ["--warmup-steps", "100"]}
-    eval: {trials: 200, workers: 2, checkpoints: all}   # or latest
+    train:
+      arch: [unet_xattn]            # the axes: a value or a list each, one cell per combination
+      obs: state
+      context: [4, 8, 48]
+      history: [fixed]
+      seeds: [0]
+      policy: {preset: tiny, past: short:16}        # PolicyConfig fields every cell shares
+      train: {steps: 2000, batch_size: 64, lr: 1.0e-3, warmup_steps: 100}   # TrainConfig fields
+      threads: 1                    # torch threads of each `lcdp train` (default: torch's choice)
+    eval: {trials: 200, workers: 2, checkpoints: all, device: cpu}   # checkpoints: all | latest
     jobs: 1   # cells run at once (each trains, then evaluates, in its own processes)
+
+`policy.past: short:K` gives the cells with T_o <= K full past prediction (they predict all T_o past
+actions); `policy.min_context` applies to the variable-history cells only.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import shlex
@@ -35,7 +47,7 @@ from pathlib import Path
 import yaml
 
 from lcdp.eval.metrics import format_rate
-from lcdp.policy.config import MAX_CONTEXT, parse_past
+from lcdp.policy.config import MAX_CONTEXT, PolicyConfig, RunConfig, TrainConfig, parse_past
 
 
 def _as_list(value) -> list:
@@ -50,19 +62,63 @@ class DataGrid:
     workers: int = 1
 
 
+# Fields of the training config that the grid itself sets for each cell.
+_SET_BY_GRID = {"policy": {"arch", "obs", "context"}, "train": {"task", "data", "out", "history", "seed", "resume"}}
+
+
 @dataclass
 class TrainGrid:
+    """The training axes and what every cell shares: `policy` / `train` hold PolicyConfig / TrainConfig
+    fields (the dataclass defaults for the rest)."""
+
     arch: list[str] = field(default_factory=lambda: ["unet_xattn"])
-    obs: str = "image"
-    preset: str = "tiny"
+    obs: list[str] = field(default_factory=lambda: ["image"])
     context: list[int] = field(default_factory=lambda: [4])
     history: list[str] = field(default_factory=lambda: ["fixed"])
-    min_context: int | None = None
-    past: str = "full"  # or short:K: past actions predicted, capped at K (cells with T_o <= K predict all T_o)
     seeds: list[int] = field(default_factory=lambda: [0])
-    steps: int = 2000
-    batch_size: int = 64
-    extra: list[str] = field(default_factory=list)
+    policy: dict = field(default_factory=dict)
+    train: dict = field(default_factory=dict)
+    threads: int | None = None
+
+    def __post_init__(self):
+        for section, cls in (("policy", PolicyConfig), ("train", TrainConfig)):
+            setattr(self, section, _config_fields(cls, getattr(self, section), section))
+
+
+def _kind(annotation) -> str:
+    """A field's type as its first name: "float" for `float`, "int" for `int | None`, "list[int]"..."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+    return text.split(" | ")[0].strip()
+
+
+_SCALARS = {"int": int, "bool": bool, "str": str}
+
+
+def _config_fields(cls, values, section: str) -> dict:
+    """`values` checked against the fields of `cls`: a known name, not one the grid sets, a value of the
+    field's type. A float written like 1e-3 (a string to YAML 1.1) is read as the number."""
+    where = f"sweep train.{section}"
+    if not isinstance(values, dict):
+        raise ValueError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(values).__name__}")
+    kinds = {f.name: _kind(f.type) for f in dataclasses.fields(cls)}
+    checked = {}
+    for name, value in values.items():
+        if name not in kinds:
+            raise ValueError(f"{where}: {cls.__name__} has no field {name!r}; known: {sorted(kinds)}")
+        if name in _SET_BY_GRID[section]:
+            raise ValueError(f"{where}.{name} is set by the sweep for each cell (an axis, or the cell's "
+                             "data, folder, history or seed)")
+        kind, expected = kinds[name], _SCALARS.get(kinds[name])
+        if value is not None and kind == "float" and not isinstance(value, bool):
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}.{name}: expected a number, got {value!r}") from None
+        elif value is not None and expected and (not isinstance(value, expected)
+                                                 or (expected is int and isinstance(value, bool))):
+            raise ValueError(f"{where}.{name}: expected {kind}, got {value!r}")
+        checked[name] = value
+    return checked
 
 
 @dataclass
@@ -72,7 +128,16 @@ class EvalGrid:
     checkpoints: str = "all"  # all | latest
     time_limit: float | None = None
     batch: int = 1  # trials per worker sampled together (lcdp eval --batch)
-    extra: list[str] = field(default_factory=list)
+    device: str = "cpu"  # torch device of the evaluated policies
+
+
+# Keys of older sweep files, and where their settings go now.
+_MOVED = {
+    "train": (("extra", "preset", "steps", "batch_size", "past", "min_context"),
+              "training settings are PolicyConfig / TrainConfig fields under train.policy / train.train, "
+              "e.g. train: {policy: {preset: tiny}, train: {steps: 2000, lr: 1.0e-3}}"),
+    "eval": (("extra",), "the evaluated policies' torch device is eval.device"),
+}
 
 
 @dataclass
@@ -93,24 +158,35 @@ class SweepConfig:
         if "task" not in d or "out" not in d:
             raise ValueError("a sweep config needs `task` and `out`")
 
-        def build(klass, values, listed):
-            values = dict(values or {})
-            names = {f.name for f in klass.__dataclass_fields__.values()}
+        def build(klass, section, listed):
+            values = dict(d.get(section) or {})
+            names = {f.name for f in dataclasses.fields(klass)}
             bad = set(values) - names
+            old_keys, where_now = _MOVED.get(section, ((), ""))
+            if bad & set(old_keys):
+                raise ValueError(f"sweep {section}: {sorted(bad & set(old_keys))} are no longer sweep keys; "
+                                 f"{where_now}")
             if bad:
-                raise ValueError(f"unknown keys {sorted(bad)} in sweep `{klass.__name__}` (known: {sorted(names)})")
+                raise ValueError(f"unknown keys {sorted(bad)} in sweep `{section}` (known: {sorted(names)})")
             for key in listed:
                 if key in values:
                     values[key] = _as_list(values[key])
             return klass(**values)
 
-        config = cls(task=d["task"], out=str(d["out"]), data=build(DataGrid, d.get("data"), ["n"]),
-                     train=build(TrainGrid, d.get("train"), ["arch", "context", "history", "seeds"]),
-                     eval=build(EvalGrid, d.get("eval"), []), jobs=int(d.get("jobs", 1)))
+        from lcdp.envs import get_task
+
+        get_task(d["task"])  # an unknown task fails here, listing the known ones
+        config = cls(task=d["task"], out=str(d["out"]), data=build(DataGrid, "data", ["n"]),
+                     train=build(TrainGrid, "train", ["arch", "obs", "context", "history", "seeds"]),
+                     eval=build(EvalGrid, "eval", []), jobs=int(d.get("jobs", 1)))
         if config.jobs < 1:
             raise ValueError("jobs must be at least 1")
         if config.eval.checkpoints not in ("all", "latest"):
             raise ValueError("eval.checkpoints must be `all` or `latest`")
+        for cell in cells(config):  # every cell's training config is valid before anything runs
+            run_config = cell_run_config(config, cell)
+            run_config.policy.resolved()
+            run_config.train.validate()
         return config
 
     @classmethod
@@ -135,9 +211,9 @@ class Cell:
 
 def cells(config: SweepConfig) -> list[Cell]:
     t = config.train
-    return [Cell(config.task, n, arch, t.obs, context, history, seed)
-            for n, arch, context, history, seed in itertools.product(config.data.n, t.arch, t.context, t.history,
-                                                                     t.seeds)]
+    return [Cell(config.task, n, arch, obs, context, history, seed)
+            for n, arch, obs, context, history, seed in itertools.product(config.data.n, t.arch, t.obs, t.context,
+                                                                          t.history, t.seeds)]
 
 
 def _lcdp() -> list[str]:
@@ -148,6 +224,10 @@ def dataset_path(config: SweepConfig, n: int) -> Path:
     return Path(config.out) / "data" / f"{config.task}-n{n}.zarr"
 
 
+def cell_folder(config: SweepConfig, cell: Cell) -> Path:
+    return Path(config.out) / "cells" / cell.name
+
+
 def datagen_command(config: SweepConfig, n: int) -> list[str]:
     d = config.data
     cmd = ["datagen", config.task, "--n", str(n), "--out", str(dataset_path(config, n)), "--seed", str(d.seed),
@@ -155,23 +235,36 @@ def datagen_command(config: SweepConfig, n: int) -> list[str]:
     return cmd + ([] if d.images else ["--no-images"])
 
 
-def train_command(config: SweepConfig, cell: Cell) -> list[str]:
+def cell_run_config(config: SweepConfig, cell: Cell) -> RunConfig:
+    """The cell's training config: the grid's shared fields, then the cell's axes, data and folder."""
     t = config.train
-    folder = Path(config.out) / "cells" / cell.name
-    cmd = ["train", "--data", str(dataset_path(config, cell.data)), "--arch", cell.arch, "--preset", t.preset,
-           "--obs", cell.obs, "--context", str(cell.context), "--history", cell.history, "--steps", str(t.steps),
-           "--batch-size", str(t.batch_size), "--seed", str(cell.seed), "--out", str(folder / "train")]
-    if t.past != "full":
-        k = parse_past(t.past, MAX_CONTEXT)
-        cmd += ["--past", "full" if cell.context <= k else t.past]
-    if cell.history != "fixed" and t.min_context is not None:
-        cmd += ["--min-context", str(t.min_context)]
-    return cmd + [str(x) for x in t.extra]
+    policy = {**t.policy, "arch": cell.arch, "obs": cell.obs, "context": cell.context}
+    past = policy.get("past", "full")
+    if past != "full" and cell.context <= parse_past(past, MAX_CONTEXT):
+        policy["past"] = "full"  # a context within K: predict all of its past actions
+    if cell.history == "fixed":
+        policy.pop("min_context", None)
+    train = {**t.train, "data": str(dataset_path(config, cell.data)), "history": cell.history,
+             "seed": cell.seed, "out": str(cell_folder(config, cell) / "train")}
+    return RunConfig.from_dict({"policy": policy, "train": train}, f"sweep cell {cell.name}")
+
+
+def write_train_config(config: SweepConfig, cell: Cell) -> Path:
+    """OUT/cells/CELL/train.yaml: the cell's RunConfig, as `lcdp train --config` reads it."""
+    path = cell_folder(config, cell) / "train.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(cell_run_config(config, cell).to_dict(), sort_keys=False))
+    return path
+
+
+def train_command(config: SweepConfig, cell: Cell) -> list[str]:
+    cmd = ["train", "--config", str(cell_folder(config, cell) / "train.yaml")]
+    return cmd + (["--threads", str(config.train.threads)] if config.train.threads else [])
 
 
 def eval_command(config: SweepConfig, cell: Cell) -> list[str]:
     e = config.eval
-    folder = Path(config.out) / "cells" / cell.name
+    folder = cell_folder(config, cell)
     ckpt = folder / "train" / ("checkpoints/latest" if e.checkpoints == "latest" else "")
     cmd = ["eval", config.task, "--ckpt", str(ckpt).rstrip("/"), "--trials", str(e.trials), "--workers",
            str(e.workers), "--out", str(folder / "eval"), "--quiet", "--resume"]
@@ -179,7 +272,9 @@ def eval_command(config: SweepConfig, cell: Cell) -> list[str]:
         cmd += ["--time-limit", str(e.time_limit)]
     if e.batch > 1:
         cmd += ["--batch", str(e.batch)]
-    return cmd + [str(x) for x in e.extra]
+    if e.device != "cpu":
+        cmd += ["--device", e.device]
+    return cmd
 
 
 def _shell(cmd: list[str]) -> str:
@@ -187,12 +282,16 @@ def _shell(cmd: list[str]) -> str:
 
 
 def print_commands(config: SweepConfig) -> list[str]:
+    """The shell lines of the sweep (the cells' train.yaml files are written, for the lines to read)."""
     lines = [_shell(datagen_command(config, n)) for n in config.data.n]
-    lines += [f"{_shell(train_command(config, c))}; {_shell(eval_command(config, c))}" for c in cells(config)]
+    for cell in cells(config):
+        write_train_config(config, cell)
+        lines.append(f"{_shell(train_command(config, cell))}; {_shell(eval_command(config, cell))}")
     return lines
 
 
-def _run(cmd: list[str], log: Path) -> None:
+def run_logged(cmd: list[str], log: Path) -> None:
+    """Run `lcdp CMD...`, its output appended to `log`; a failure raises, naming the log."""
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
         f.write(f"\n$ {_shell(cmd)}\n")
@@ -203,7 +302,7 @@ def _run(cmd: list[str], log: Path) -> None:
 
 
 def cell_result(config: SweepConfig, cell: Cell) -> dict | None:
-    summary_path = Path(config.out) / "cells" / cell.name / "eval" / "summary.json"
+    summary_path = cell_folder(config, cell) / "eval" / "summary.json"
     if not summary_path.exists():
         return None
     summary = json.loads(summary_path.read_text())
@@ -240,7 +339,7 @@ def collect(config: SweepConfig, seconds: float | None = None) -> dict:
                      + " | ".join(format_rate(r["metrics"][m]) for m in present) + " |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     if results:
-        from lcdp.eval.report import report
+        from lcdp.eval.experiments.report import report
 
         report([out / "results.json"], out / "success_vs_context.png")
     return table
@@ -253,7 +352,7 @@ def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
     started = time.time()
     log = out / "sweep.log"
     for n in config.data.n:
-        _run(datagen_command(config, n), log)
+        run_logged(datagen_command(config, n), log)
     todo = [c for c in cells(config) if cell_result(config, c) is None]
     skipped = len(cells(config)) - len(todo)
     if progress and skipped:
@@ -263,14 +362,15 @@ def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
         tag = f"sweep: cell {i + 1}/{len(todo)} {cell.name}"
         if progress:
             print(f"{tag}: training", flush=True)
-        folder = out / "cells" / cell.name
+        folder = cell_folder(config, cell)
+        write_train_config(config, cell)
         train_cmd = train_command(config, cell)
         if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
             train_cmd.append("--resume")
-        _run(train_cmd, folder / "log.txt")
+        run_logged(train_cmd, folder / "log.txt")
         if progress:
             print(f"{tag}: evaluating", flush=True)
-        _run(eval_command(config, cell), folder / "log.txt")
+        run_logged(eval_command(config, cell), folder / "log.txt")
         if progress:
             r = cell_result(config, cell)
             print(f"{tag}: task success {format_rate(r['metrics']['task_success'])}", flush=True)
@@ -283,7 +383,7 @@ def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = __doc__.split("\n\n")[0]
-    parser.add_argument("config", help="sweep YAML (see eval/sweeps/ for the paper's grids)")
+    parser.add_argument("config", help="sweep YAML (see eval/experiments/sweeps/ for the paper's grids)")
     parser.add_argument("--out", default=None, help="override the config's output folder")
     parser.add_argument("--print-commands", action="store_true", help="print the shell lines instead of running")
     parser.add_argument("--collect", action="store_true", help="gather finished cells into the table and plots")

@@ -1,4 +1,6 @@
-"""`lcdp bench policy`: time per control step and per replanning, embedding ring buffer vs re-encoding.
+"""`lcdp bench policy`: policy step time, embedding ring buffer vs re-encoding the window.
+
+Time per control step and per replanning, for each context length T_o.
 
 With the ring buffer (DiffusionPolicySystem) every frame is encoded once, when it arrives; a
 replanning every n steps costs n single-frame encodes plus one denoising. Re-encoding the window
@@ -14,11 +16,16 @@ import time
 
 import numpy as np
 
+from lcdp.eval.bench import DEFAULT_TASK
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", choices=["paper", "tiny"], default="paper")
-    parser.add_argument("--arch", choices=["unet_film", "unet_xattn", "dit"], default="unet_xattn")
-    parser.add_argument("--task", default="push-return", choices=["push-t", "push-return", "grasp-return"])
+    from lcdp.envs import TASKS
+    from lcdp.policy.config import ARCHS, PRESETS
+
+    parser.add_argument("--preset", choices=PRESETS, default="paper")
+    parser.add_argument("--arch", choices=ARCHS, default="unet_xattn")
+    parser.add_argument("--task", default=DEFAULT_TASK, choices=TASKS.names(), help="whose dims and cameras")
     parser.add_argument("--contexts", default="2,16,48,92", help="comma-separated T_o values")
     parser.add_argument("--n-action-steps", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=2, help="timed repetitions (after one warm-up)")
@@ -40,11 +47,11 @@ def _timed(fn, repeats: int) -> float:
 def measure(preset: str, arch: str, task: str, context: int, n_action_steps: int, repeats: int, device: str) -> dict:
     import torch
 
-    from lcdp.policy.config import DEFAULT_CAMERAS, DEFAULT_IMAGE_SHAPE, TASK_DIMS, PolicyConfig
-    from lcdp.policy.policy import DiffusionPolicy
+    from lcdp.envs import get_task
+    from lcdp.policy.config import PolicyConfig
+    from lcdp.policy.policy import DiffusionPolicy, task_spec_from_attrs
 
-    task_meta = {"task": task, "dims": dict(TASK_DIMS[task]), "cameras": list(DEFAULT_CAMERAS),
-                 "image_shape": list(DEFAULT_IMAGE_SHAPE)}
+    task_meta = task_spec_from_attrs(get_task(task).spec.to_meta())  # what a dataset of the task would give
     config = PolicyConfig(arch=arch, preset=preset, context=context, n_action_steps=n_action_steps)
     policy = DiffusionPolicy(config, task_meta).to(device).eval()
     rng = np.random.default_rng(0)

@@ -6,11 +6,9 @@ data: {n: [24, 48], seed: 0, images: true, workers: 8}
 train:
   arch: [unet_film, unet_xattn, dit]
   obs: image
-  preset: paper
   context: [4, 80]
   history: [fixed]
   seeds: [0]
-  steps: 200000
-  batch_size: 64
-  extra: ["--device", "cuda", "--workers", "8", "--val-every", "5000"]
-eval: {trials: 200, workers: 8, checkpoints: all, extra: ["--device", "cuda"]}
+  policy: {preset: paper}
+  train: {steps: 200000, batch_size: 64, device: cuda, workers: 8, val_every: 5000}
+eval: {trials: 200, workers: 8, checkpoints: all, device: cuda}

@@ -5,12 +5,9 @@ data: {n: [24], seed: 0, images: true, workers: 8}
 train:
   arch: [unet_xattn]
   obs: image
-  preset: paper
   context: [80]
   history: [fixed, random_sprinkle, progressive]
-  min_context: 4
   seeds: [0]
-  steps: 200000
-  batch_size: 64
-  extra: ["--device", "cuda", "--workers", "8", "--val-every", "5000", "--past", "short:4"]
-eval: {trials: 200, workers: 8, checkpoints: all, extra: ["--device", "cuda"]}
+  policy: {preset: paper, min_context: 4, past: "short:4"}
+  train: {steps: 200000, batch_size: 64, device: cuda, workers: 8, val_every: 5000}
+eval: {trials: 200, workers: 8, checkpoints: all, device: cuda}

@@ -1,8 +1,7 @@
-"""`lcdp bench ...`: speed benchmarks. Each prints a table and, last, one JSON line with its figures.
+"""`lcdp bench sim TASK`: simulation speed as a real-time factor, with and without the two cameras.
 
-    lcdp bench sim TASK      simulation real-time factor with and without the two cameras
-    lcdp bench train ...     training samples/s: end-to-end images vs cached frozen embeddings
-    lcdp bench policy ...    policy step time: embedding ring buffer vs re-encoding the window
+The task's scripted expert drives the scene (a slow sweep of the pusher for a planar task without
+one), episode after episode, for `--seconds` simulated seconds per measurement.
 """
 
 from __future__ import annotations
@@ -15,25 +14,22 @@ import time
 import numpy as np
 
 
+def _benchable(task) -> bool:
+    from lcdp.envs import PUSHER
+
+    return task.has_expert or task.robot == PUSHER
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="bench", required=True)
-    sim = sub.add_parser("sim", help="simulation speed as a real-time factor")
-    sim.add_argument("task", choices=["push-t", "push-return", "grasp-return"])
-    sim.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
-    sim.add_argument("--cores", type=int, default=1, help="CPU cores to pin the process to (0: no pinning)")
-    for name, module in (("train", "lcdp.policy.bench"), ("policy", "lcdp.eval.bench_policy")):
-        try:
-            mod = __import__(module, fromlist=["add_arguments"])
-        except ImportError:
-            continue
-        mod.add_arguments(sub.add_parser(name, help=mod.__doc__.strip().splitlines()[0]))
+    from lcdp.envs import TASKS
+
+    parser.add_argument("task", choices=TASKS.names(where=_benchable))
+    parser.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per measurement")
+    parser.add_argument("--cores", type=int, default=1, help="CPU cores to pin the process to (0: no pinning)")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.bench == "sim":
-        return bench_sim(args.task, seconds=args.seconds, cores=args.cores)
-    module = {"train": "lcdp.policy.bench", "policy": "lcdp.eval.bench_policy"}[args.bench]
-    return __import__(module, fromlist=["run"]).run(args)
+    return bench_sim(args.task, seconds=args.seconds, cores=args.cores)
 
 
 def pin_to_cores(cores: int) -> list[int]:
@@ -48,7 +44,7 @@ def pin_to_cores(cores: int) -> list[int]:
 
 
 class _Sweep:
-    """A controller for tasks without an expert: sweeps the pusher along a slow ellipse."""
+    """A controller for planar tasks without an expert: sweeps the pusher along a slow ellipse."""
 
     def reset(self, ic, rng):
         self.t = 0
@@ -59,19 +55,12 @@ class _Sweep:
         return np.array([0.2 * np.cos(phase), 0.12 * np.sin(phase) - 0.05])
 
 
-def _controller(task: str, scene):
-    if task == "push-t":
-        return _Sweep()
-    from lcdp.datagen.generate import make_expert
-
-    return make_expert(task, scene)
-
-
 def _measure(task: str, cameras: bool, seconds: float) -> dict:
-    import lcdp.envs
+    from lcdp.envs import get_task
 
-    env = lcdp.envs.make(task, cameras=cameras)
-    controller = _controller(task, env.scene)
+    task_def = get_task(task)
+    env = task_def.make_env(cameras=cameras)
+    controller = task_def.make_expert(env.scene) if task_def.has_expert else _Sweep()
     sim_time = wall = 0.0
     seed = 0
     renders = 0

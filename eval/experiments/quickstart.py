@@ -17,9 +17,12 @@ import math
 import time
 from pathlib import Path
 
+from lcdp.eval.experiments.sweep import (DataGrid, EvalGrid, SweepConfig, TrainGrid, datagen_command,
+                                         dataset_path, run_logged, run_sweep)
 from lcdp.eval.metrics import format_rate
-from lcdp.eval.sweep import DataGrid, EvalGrid, SweepConfig, TrainGrid, dataset_path, run_sweep
+from lcdp.policy.config import MAX_CONTEXT
 
+TASK = "grasp-return"
 SHORT_CONTEXT = 4
 DEFAULT_STEPS = 1600
 TIME_LIMIT = 25.0
@@ -28,19 +31,19 @@ PAST = "short:16"  # past actions predicted by the long-context policy (the shor
 
 def long_context_for(gap: int) -> int:
     """A multiple of 4 that holds the whole gap and about a second more (a policy may be slower than
-    the demos), at most 92."""
-    return min(92, 4 * math.ceil((gap + 12) / 4))
+    the demos), at most the longest context a policy can have."""
+    return min(MAX_CONTEXT, 4 * math.ceil((gap + 12) / 4))
 
 
 def measured_gap(path: Path) -> int:
     """The longest side gap over the dataset's demos (frames from the last observation that shows the
     side to the first action that depends on it), recomputed from the recorded frames."""
     import lcdp.envs
-    from lcdp.datagen.dataset import Dataset
     from lcdp.datagen.analytics import side_gap
+    from lcdp.datagen.dataset import Dataset
 
     ds = Dataset(path)
-    scene = lcdp.envs.make_scene("grasp-return", cameras=False)
+    scene = lcdp.envs.make_scene(TASK, cameras=False)
     gaps = [side_gap(scene, ds.episode(i, ("proprio", "state", "action"))) for i in range(ds.n_episodes)]
     gaps = [g for g in gaps if g is not None]
     if not gaps:
@@ -62,14 +65,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def quickstart_config(args: argparse.Namespace) -> SweepConfig:
     """The built-in sweep: both cells train at once (one core each), then evaluate with batched trials."""
     return SweepConfig(
-        task="grasp-return",
+        task=TASK,
         out=str(args.out),
         data=DataGrid(n=[args.n], seed=0, images=False, workers=args.workers),
-        train=TrainGrid(arch=["unet_xattn"], obs="state", preset="tiny", context=[SHORT_CONTEXT], history=["fixed"],
-                        past=PAST, seeds=[0], steps=args.steps, batch_size=args.batch_size,
-                        extra=["--lr", "1e-3", "--warmup-steps", str(min(100, args.steps // 5)), "--prediction", "sample",
-                               "--val-every", str(max(1, args.steps // 2)), "--action-val-windows", "8",
-                               "--threads", "1"]),
+        train=TrainGrid(arch=["unet_xattn"], obs=["state"], context=[SHORT_CONTEXT], history=["fixed"], seeds=[0],
+                        policy={"preset": "tiny", "past": PAST, "prediction_type": "sample"},
+                        train={"steps": args.steps, "batch_size": args.batch_size, "lr": 1e-3,
+                               "warmup_steps": min(100, args.steps // 5), "val_every": max(1, args.steps // 2),
+                               "action_val_windows": 8},
+                        threads=1),
         eval=EvalGrid(trials=args.trials, workers=args.workers, checkpoints="latest", time_limit=args.time_limit,
                       batch=max(1, math.ceil(args.trials / (2 * args.workers)))),
         jobs=2,
@@ -81,9 +85,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     config = quickstart_config(args)
     print(f"quickstart: {args.n} scripted grasp-and-return demos -> {dataset_path(config, args.n)}", flush=True)
-    from lcdp.eval.sweep import _run, datagen_command
-
-    _run(datagen_command(config, args.n), out / "sweep.log")
+    run_logged(datagen_command(config, args.n), out / "sweep.log")
     gap = measured_gap(dataset_path(config, args.n))
     long_context = long_context_for(gap)
     config.train.context = [SHORT_CONTEXT, long_context]

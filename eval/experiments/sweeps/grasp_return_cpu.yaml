@@ -8,14 +8,11 @@ data: {n: [24], seed: 0, images: false, workers: 2}
 train:
   arch: [unet_xattn]
   obs: state
-  preset: tiny
   context: [4, 48, 84]
   history: [fixed]
-  past: short:16
   seeds: [0]
-  steps: 1600
-  batch_size: 32
-  extra: ["--lr", "1e-3", "--warmup-steps", "100", "--prediction", "sample", "--val-every", "800",
-          "--action-val-windows", "8", "--threads", "1"]
+  policy: {preset: tiny, past: "short:16", prediction_type: sample}
+  train: {steps: 1600, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 800, action_val_windows: 8}
+  threads: 1
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 25, batch: 25}
 jobs: 2

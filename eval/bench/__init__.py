@@ -1,0 +1,8 @@
+"""Speed benchmarks, `lcdp bench KIND` (eval/bench/cli.py). Each prints a table and, last, one JSON line.
+
+    sim.py      `lcdp bench sim TASK`: simulation real-time factor with and without the two cameras
+    train.py    `lcdp bench train`: training samples/s, end-to-end images vs cached frozen embeddings
+    policy.py   `lcdp bench policy`: policy step time, embedding ring buffer vs re-encoding the window
+"""
+
+DEFAULT_TASK = "push-return"  # the task of `bench train` and `bench policy` unless --task says otherwise

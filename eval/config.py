@@ -1,0 +1,82 @@
+"""What one evaluation is: the policy under test (`PolicySpec`) and the run around it (`EvalConfig`).
+
+Both are frozen and built by keyword only, and check their values when built, so a bad setting fails
+with one clear line before any scene or policy is loaded. Importing this module needs neither Drake
+nor torch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+# Trial seeds start here by default: datagen's default seeds count up from 0, so the two never meet
+# for datasets under a million episodes.
+DEFAULT_TRIAL_SEED = 1_000_000
+
+POLICY_KINDS = ("expert", "checkpoint")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicySpec:
+    """What runs in the loop: the scripted expert or a checkpoint (and how to run it)."""
+
+    kind: str  # "expert" | "checkpoint"
+    ckpt: str | None = None
+    device: str = "cpu"
+    context: int | None = None  # variable-history checkpoints: the context to run
+    n_action_steps: int | None = None  # None: the checkpoint's own
+    verify: int = 0  # past-token verification: samples per replanning, the best match kept
+
+    def __post_init__(self):
+        if self.kind not in POLICY_KINDS:
+            raise ValueError(f"policy kind {self.kind!r} is not one of {', '.join(POLICY_KINDS)}")
+        if self.kind == "checkpoint" and not self.ckpt:
+            raise ValueError("a checkpoint policy needs --ckpt")
+        if self.verify < 0:
+            raise ValueError(f"--verify takes a number of samples >= 0, got {self.verify}")
+        for name in ("context", "n_action_steps"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+
+    @property
+    def name(self) -> str:
+        return "expert" if self.kind == "expert" else Path(self.ckpt).name
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalConfig:
+    """One evaluation: `trials` trials of `policy` on `task`, recorded in `out` (see `evaluate`)."""
+
+    task: str
+    policy: PolicySpec
+    out: str
+    trials: int = 200
+    seed: int = DEFAULT_TRIAL_SEED
+    workers: int = 1
+    videos: int = 0  # trials (the first K) written as videos
+    meshcat_html: int = 0  # trials (the first K) written as Meshcat recordings
+    resume: bool = False
+    shard: tuple[int, int] = (0, 1)  # run the trials with index % n == i
+    progress: bool = True
+    time_limit: float | None = None  # shorter than the task's, for quick checks only
+    batch: int = 1  # checkpoint policies: trials each worker runs in lockstep, denoiser calls batched
+
+    def __post_init__(self):
+        from lcdp.envs import get_task
+
+        get_task(self.task)  # an unknown task raises, listing the known ones
+        if not isinstance(self.policy, PolicySpec):
+            raise ValueError(f"EvalConfig.policy must be a PolicySpec, got {type(self.policy).__name__}")
+        if not self.out:
+            raise ValueError("an evaluation needs an output folder (--out)")
+        for name, least in (("trials", 1), ("workers", 1), ("batch", 1), ("videos", 0), ("meshcat_html", 0)):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < least:
+                raise ValueError(f"--{name.replace('_', '-')} must be an integer >= {least}, got {value!r}")
+        if self.time_limit is not None and not self.time_limit > 0:
+            raise ValueError(f"--time-limit must be > 0 seconds, got {self.time_limit}")
+        i, n = self.shard
+        if not (n >= 1 and 0 <= i < n):
+            raise ValueError(f"--shard {i}/{n}: expected i/n with 0 <= i < n")
