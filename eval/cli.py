@@ -78,10 +78,7 @@ def policy_specs(args: argparse.Namespace) -> list[PolicySpec]:
         return [PolicySpec(kind="expert")]
     if not args.ckpt:
         raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")
-    try:  # TEMPORARY shim, delete before the final commit
-        from lcdp.policy.checkpoint import list_checkpoints
-    except ImportError:
-        from lcdp.eval._tmp_list_checkpoints import list_checkpoints
+    from lcdp.policy.checkpoint import list_checkpoints
 
     return [PolicySpec(kind="checkpoint", ckpt=str(ckpt), device=args.device, context=args.context,
                        n_action_steps=args.n_action_steps, verify=args.verify)

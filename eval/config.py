@@ -14,7 +14,7 @@ from pathlib import Path
 # for datasets under a million episodes.
 DEFAULT_TRIAL_SEED = 1_000_000
 
-POLICY_KINDS = ("expert", "checkpoint")
+POLICY_KINDS = ("checkpoint", "expert")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -91,15 +91,23 @@ def test_same_seeds_same_results_and_resume_matches(run_dir, tmp_path):
     assert summary_a["metrics"] == summary_c["metrics"] and summary_a["per_mode"] == summary_c["per_mode"]
 
 
-def test_shards_merge_to_the_whole(run_dir, tmp_path):
-    ckpt = str(run_dir / "checkpoints" / "latest")
-    base = ["eval", "push-return", "--ckpt", ckpt, "--trials", "4", "--time-limit", "1", "--quiet"]
+def test_shards_merge_to_the_unsharded_evaluation(tmp_path):
+    """`lcdp eval merge` of two shards gives the records and summary of the same trials run unsharded."""
+    base = ["eval", "push-return", "--policy", "expert", "--trials", "4", "--time-limit", "21.6", "--quiet"]
+    lcdp(*base, "--out", str(tmp_path / "whole"))
     for i in range(2):
         lcdp(*base, "--shard", f"{i}/2", "--out", str(tmp_path / f"s{i}"))
+    assert [json.loads(l)["trial"] for l in (tmp_path / "s1" / "trials-1-of-2.jsonl").read_text().splitlines()] == [1, 3]
     lcdp("eval", "merge", str(tmp_path / "merged"), str(tmp_path / "s0"), str(tmp_path / "s1"))
-    merged = [json.loads(l) for l in (tmp_path / "merged" / "trials.jsonl").read_text().splitlines()]
-    assert [r["trial"] for r in merged] == [0, 1, 2, 3]
-    assert json.loads((tmp_path / "merged" / "summary.json").read_text())["trials"] == 4
+    merged, whole = ([_strip(json.loads(l)) for l in (tmp_path / d / "trials.jsonl").read_text().splitlines()]
+                     for d in ("merged", "whole"))
+    assert [r["trial"] for r in merged] == [0, 1, 2, 3] and merged == whole
+    summary = {d: json.loads((tmp_path / d / "summary.json").read_text()) for d in ("merged", "whole")}
+    for key in ("task", "trials", "metrics", "per_mode", "failure_reasons"):
+        assert summary["merged"][key] == summary["whole"][key], key
+    # the time limit ends some trials before the expert is done: both outcomes are merged
+    assert 0 < summary["whole"]["metrics"]["task_success"]["k"] < 4
+    assert summary["whole"]["failure_reasons"] == {"timeout": 4 - summary["whole"]["metrics"]["task_success"]["k"]}
 
 
 def test_bad_checkpoints_are_refused_with_a_message(run_dir, tmp_path):
@@ -153,10 +161,12 @@ def test_expert_through_the_evaluator_succeeds(tmp_path):
 
 def test_lockstep_trials_match_trials_run_one_at_a_time(run_dir):
     """Batched evaluation changes speed, not results: each trial keeps its own noise and its own loop."""
-    from lcdp.eval.evaluate import PolicySpec, make_policy_factory, run_trial
-    from lcdp.eval.runner import DEFAULT_TRIAL_SEED, ClosedLoop, run_lockstep, trial_plan
+    from lcdp.eval.config import DEFAULT_TRIAL_SEED, PolicySpec
+    from lcdp.eval.policies import make_policy_factory
+    from lcdp.eval.runner import ClosedLoop, run_lockstep, trial_plan
+    from lcdp.eval.workers import run_trial
 
-    spec = PolicySpec("checkpoint", str(run_dir / "checkpoints" / "latest"))
+    spec = PolicySpec(kind="checkpoint", ckpt=str(run_dir / "checkpoints" / "latest"))
     trials = trial_plan(("left", "right"), 3, DEFAULT_TRIAL_SEED)
     alone = [run_trial("push-return", spec, t, False, "", False, False, 2.5) for t in trials]
     factory = make_policy_factory(spec, "push-return")

@@ -4,7 +4,7 @@ import json
 
 import torch
 
-from lcdp.policy.bench import bench_train
+from lcdp.eval.bench.train import bench_train
 
 torch.set_num_threads(1)
 

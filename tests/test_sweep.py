@@ -1,10 +1,18 @@
-"""`lcdp sweep`: a two-cell grid end to end, skipping finished cells, and its printed commands."""
+"""`lcdp sweep`: a two-cell grid end to end, skipping finished cells, and its printed commands; each cell's
+training config written as a RunConfig."""
 
 import json
 import subprocess
 import sys
+from pathlib import Path
 
+import pytest
 import yaml
+
+from lcdp.eval.experiments.sweep import SweepConfig, cells, print_commands
+from lcdp.policy.config import PolicyConfig, RunConfig, TrainConfig
+
+GRIDS = Path(__file__).resolve().parents[1] / "eval" / "experiments" / "sweeps"
 
 
 def lcdp(*args):
@@ -18,8 +26,9 @@ def _config(out):
         "task": "push-return",
         "out": str(out),
         "data": {"n": [2], "seed": 0, "images": False},
-        "train": {"arch": ["unet_xattn"], "obs": "state", "preset": "tiny", "context": [2, 4], "steps": 20,
-                  "batch_size": 8, "extra": ["--warmup-steps", "5", "--val-every", "10", "--threads", "1"]},
+        "train": {"arch": ["unet_xattn"], "obs": "state", "context": [2, 4],
+                  "policy": {"preset": "tiny"},
+                  "train": {"steps": 20, "batch_size": 8, "warmup_steps": 5, "val_every": 10}, "threads": 1},
         "eval": {"trials": 2, "checkpoints": "latest", "time_limit": 1.5, "batch": 2},
         "jobs": 2,  # both cells at once; the printed commands run them one after the other
     }
@@ -43,6 +52,7 @@ def test_two_cell_sweep_skips_finished_cells_and_matches_its_printed_commands(tm
     config_b.write_text(yaml.safe_dump(_config(tmp_path / "b")))
     lines = lcdp("sweep", str(config_b), "--print-commands").strip().splitlines()
     assert len(lines) == 3 and lines[0].startswith("lcdp datagen") and "; lcdp eval" in lines[1]
+    assert all(line.startswith("lcdp train --config ") for line in lines[1:])
     for line in lines:
         subprocess.run(line.replace("lcdp ", f"{sys.executable} -m lcdp.cli ", 1).replace(
             "; lcdp ", f"; {sys.executable} -m lcdp.cli "), shell=True, check=True, capture_output=True, timeout=900)
@@ -55,16 +65,52 @@ def test_two_cell_sweep_skips_finished_cells_and_matches_its_printed_commands(tm
         assert final[0] == final[1]
 
 
-def test_example_grids_load_and_expand():
-    """The shipped grids (eval/sweeps/*.yaml) parse, and each expands to datagen + one line per cell."""
-    from pathlib import Path
+def test_cell_train_yaml_is_the_run_config_the_grid_asks_for(tmp_path):
+    grid = {"task": "push-return", "out": str(tmp_path), "data": {"n": [2]},
+            "train": {"arch": "dit", "obs": "state", "context": [4, 12], "history": ["fixed", "progressive"],
+                      "policy": {"preset": "tiny", "past": "short:8", "min_context": 2, "prediction_type": "sample"},
+                      "train": {"steps": 30, "lr": "1e-3", "warmup_steps": 3}}}
+    config = SweepConfig.from_dict(grid)
+    lines = print_commands(config)
+    assert len(lines) == 1 + 4
+    for cell in cells(config):
+        path = tmp_path / "cells" / cell.name / "train.yaml"
+        assert f"lcdp train --config {path}; lcdp eval push-return " in "\n".join(lines)
+        expected = RunConfig(
+            policy=PolicyConfig(arch="dit", obs="state", context=cell.context, preset="tiny",
+                                past="full" if cell.context <= 8 else "short:8",  # T_o <= K: all past actions
+                                min_context=None if cell.history == "fixed" else 2, prediction_type="sample"),
+            train=TrainConfig(data=str(tmp_path / "data" / "push-return-n2.zarr"), history=cell.history, seed=0,
+                              steps=30, lr=0.001, warmup_steps=3, out=str(tmp_path / "cells" / cell.name / "train")))
+        assert RunConfig.from_yaml(path) == expected, cell.name
 
-    from lcdp.eval.sweep import SweepConfig, cells, print_commands
 
-    grids = sorted((Path(__file__).resolve().parents[1] / "eval" / "sweeps").glob("*.yaml"))
+@pytest.mark.parametrize("train, message", [
+    ({"extra": ["--lr", "1e-3"]}, "train.train"),  # the old argv list
+    ({"steps": 100}, "train.train"),  # a knob that moved into the overrides
+    ({"train": {"stepz": 100}}, "stepz"),
+    ({"train": {"seed": 3}}, "set by the sweep"),
+    ({"policy": {"context": 8}}, "set by the sweep"),
+    ({"train": {"steps": "many"}}, "expected int"),
+    ({"train": {"lr": "fast"}}, "expected a number"),
+    ({"policy": {"arch": "mlp"}}, "set by the sweep"),
+    ({"arch": ["mlp"]}, "arch"),  # an axis value the policy config refuses
+])
+def test_bad_grids_are_refused_with_a_message(tmp_path, train, message):
+    with pytest.raises(ValueError, match=message):
+        SweepConfig.from_dict({"task": "push-return", "out": str(tmp_path), "train": train})
+
+
+def test_example_grids_load_and_expand(tmp_path):
+    """The shipped grids (eval/experiments/sweeps/*.yaml) parse, and each expands to datagen + one line per cell."""
+    grids = sorted(GRIDS.glob("*.yaml"))
     assert len(grids) >= 4
     for path in grids:
         config = SweepConfig.load(path)
+        config.out = str(tmp_path / path.stem)
         lines = print_commands(config)
         assert len(lines) == len(config.data.n) + len(cells(config)), path.name
-        assert all(" --context " in line and "; lcdp eval " in line for line in lines[len(config.data.n):])
+        assert all(" --config " in line and "; lcdp eval " in line for line in lines[len(config.data.n):])
+        for cell in cells(config):
+            loaded = RunConfig.from_yaml(tmp_path / path.stem / "cells" / cell.name / "train.yaml")
+            assert loaded.policy.context == cell.context and loaded.train.history == cell.history
