@@ -21,8 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("lcdp.eval.report", "plot success against context length"),
     "sweep": ("lcdp.eval.sweep", "train and evaluate a grid of policies"),
     "quickstart": ("lcdp.eval.quickstart", "a small end-to-end run on a CPU"),
-    "deploy": ("lcdp.eval.deploy", "run a policy against Drake's LCM hardware drivers"),
-    "sim-robot": ("lcdp.eval.sim_robot", "the robot side in simulation, over LCM"),
+    "deploy": ("lcdp.eval.hardware.deploy", "run a policy against Drake's LCM hardware drivers"),
+    "sim-robot": ("lcdp.eval.hardware.sim_robot", "the robot side in simulation, over LCM"),
     "bench": ("lcdp.eval.bench", "benchmarks: simulation, training and policy speed"),
 }
 

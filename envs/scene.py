@@ -20,6 +20,7 @@ from pydrake.geometry import (
     SceneGraph,
 )
 from pydrake.common.yaml import yaml_load_file, yaml_load_typed
+from pydrake.manipulation import IiwaDriver, SchunkWsgDriver, ZeroForceDriver
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import ModelDirective, ModelDirectives, Parser, ProcessModelDirectives
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
@@ -33,9 +34,15 @@ RENDERER_NAME = "vtk"
 
 @dataclasses.dataclass
 class Scenario:
+    """The Drake part of a scenario YAML. `model_drivers` (the hardware station's driver configs,
+    applied with ApplyDriverConfigs) is read only by `lcdp sim-robot`; the scenes drive their plant
+    themselves."""
+
     directives: typing.List[ModelDirective] = dataclasses.field(default_factory=list)
     plant_config: MultibodyPlantConfig = dataclasses.field(default_factory=MultibodyPlantConfig)
     cameras: typing.Mapping[str, CameraConfig] = dataclasses.field(default_factory=dict)
+    model_drivers: typing.Mapping[str, typing.Union[IiwaDriver, SchunkWsgDriver, ZeroForceDriver]] = (
+        dataclasses.field(default_factory=dict))
 
 
 def load_scenario(name_or_path: str | Path) -> tuple[Scenario, dict, list[str]]:

@@ -15,57 +15,42 @@ pytest.importorskip("pydrake")
 from drake import lcmt_iiwa_command, lcmt_iiwa_status  # noqa: E402
 from pydrake.lcm import DrakeLcm  # noqa: E402
 
-from lcdp.eval.hardware.testing import Lcdp, free_lcm_url, tiny_checkpoint  # noqa: E402
+from lcdp.tests.helpers import Lcdp  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def tiny_ckpt(tmp_path_factory):
-    return tiny_checkpoint(tmp_path_factory.mktemp("hw") / "tiny_image", obs="image", context=2)
-
-
-def _stop(*procs):
-    for p in procs:
-        p.kill()
-
-
-def test_expert_through_lcm_succeeds():
+def test_expert_through_lcm_succeeds(loopback_lcm_url):
     """sim-robot (drivers + monitor) and deploy --policy expert: the task succeeds over LCM."""
-    url = free_lcm_url()
-    robot = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40", "--seed", "3",
-                 "--mode", "right", "--no-cameras")
-    deploy = None
-    try:
+    url = loopback_lcm_url
+    with Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40", "--seed", "3",
+              "--mode", "right", "--no-cameras") as robot:
         assert robot.wait_for_err("listening on", 30) is not None, robot.stderr()
-        deploy = Lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", url, "--duration", "45")
-        assert robot.wait(60) == 0, robot.stderr()
-        outcome = robot.last_json()
-        assert outcome["task_success"] is True, outcome
-        assert outcome["manipulation_completion"] is True
-        assert [e["event"] for e in outcome["events"]] == ["center", "neutral", "returned"]
-        assert outcome["ended"] == "task_over"
-        assert outcome["commands"]["IIWA_COMMAND"]["count"] > 500
-        deploy.signal(signal.SIGINT)
-        rc = deploy.wait(20)
-        report = deploy.last_json()
-        assert rc in (0, 3), deploy.stderr()  # 3: it noticed the robot had gone (HOLD) before the Ctrl-C
-        assert "Traceback" not in deploy.stderr()
-        assert report["policy"] == "expert" and report["invalid_actions"] == 0
-        assert report["safety"]["joint_clamped"] == 0
-        print("\nexpert over LCM:", {k: outcome[k] for k in ("sim_time", "wall_time", "realtime_factor")},
-              {k: report[k] for k in ("policy_rate_hz", "receive_rate_hz", "command_round_trip", "behind_real_time_max_s")})
-    finally:
-        _stop(robot, *(d for d in [deploy] if d))
+        with Lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", url, "--duration", "45") as deploy:
+            assert robot.wait(60) == 0, robot.stderr()
+            outcome = robot.last_json()
+            assert outcome["task_success"] is True, outcome
+            assert outcome["manipulation_completion"] is True
+            assert outcome["done"] is True and outcome["failure_reason"] is None
+            assert [e["event"] for e in outcome["events"]] == ["center", "neutral", "returned"]
+            assert outcome["ended"] == "task_over"
+            assert outcome["commands"]["IIWA_COMMAND"]["count"] > 500
+            deploy.signal(signal.SIGINT)
+            rc = deploy.wait(20)
+            report = deploy.last_json()
+            assert rc in (0, 3), deploy.stderr()  # 3: it noticed the robot had gone (HOLD) before the Ctrl-C
+            assert "Traceback" not in deploy.stderr()
+            assert report["policy"] == "expert" and report["invalid_actions"] == 0
+            assert report["safety"]["joint_clamped"] == 0
+            print("\nexpert over LCM:", {k: outcome[k] for k in ("sim_time", "wall_time", "realtime_factor")},
+                  {k: report[k] for k in ("policy_rate_hz", "receive_rate_hz", "command_round_trip", "behind_real_time_max_s")})
 
 
-def test_tiny_checkpoint_runs_to_its_time_limit(tiny_ckpt):
+def test_tiny_checkpoint_runs_to_its_time_limit(tiny_ckpt, loopback_lcm_url):
     """An (untrained) image checkpoint in the same DiffusionPolicySystem, fed by LCM camera streams."""
-    url = free_lcm_url()
-    robot = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40")
-    deploy = None
-    try:
+    url = loopback_lcm_url
+    with Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40") as robot:
         assert robot.wait_for_err("listening on", 30) is not None, robot.stderr()
-        deploy = Lcdp("deploy", "grasp-return", "--ckpt", str(tiny_ckpt), "--lcm", url, "--duration", "4")
-        assert deploy.wait(60) == 0, deploy.stderr()
+        with Lcdp("deploy", "grasp-return", "--ckpt", tiny_ckpt, "--lcm", url, "--duration", "4") as deploy:
+            assert deploy.wait(60) == 0, deploy.stderr()
         report = deploy.last_json()
         assert report["ended"] == "duration" and not report["hold"], report
         assert report["policy_steps"] == 40 and report["invalid_actions"] == 0
@@ -84,8 +69,6 @@ def test_tiny_checkpoint_runs_to_its_time_limit(tiny_ckpt):
         assert np.abs(q - np.array([0.0, -0.1, 0.0, -1.6, 0.0, 1.6415926535897931, 0.0])).max() < 0.3
         print("\ntiny checkpoint over LCM:", {k: report[k] for k in (
             "policy_rate_hz", "receive_rate_hz", "command_round_trip", "policy_compute", "behind_real_time_max_s")})
-    finally:
-        _stop(robot, *(d for d in [deploy] if d))
 
 
 class _Listener:
@@ -112,9 +95,9 @@ class _Listener:
         self.thread.join(2)
 
 
-def test_lost_status_holds_last_measured_position():
+def test_lost_status_holds_last_measured_position(loopback_lcm_url):
     """Kill the robot side mid-motion: deploy says so within the timeout and holds the measured position."""
-    url = free_lcm_url()
+    url = loopback_lcm_url
     timeout = 0.5
     robot = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40", "--no-cameras")
     deploy = None
@@ -122,7 +105,7 @@ def test_lost_status_holds_last_measured_position():
     try:
         assert robot.wait_for_err("listening on", 30) is not None, robot.stderr()
         deploy = Lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", url, "--duration", "30",
-                      "--status-timeout", str(timeout))
+                      "--status-timeout", timeout)
         assert deploy.wait_for_err("started from the measured robot", 30) is not None, deploy.stderr()
         time.sleep(3.0)  # the expert is moving toward its first grasp
         robot.proc.kill()  # SIGKILL: the cable is pulled, no goodbye
@@ -155,4 +138,6 @@ def test_lost_status_holds_last_measured_position():
         print(f"\nHOLD reported {delay:.3f} s after the robot died (timeout {timeout} s)")
     finally:
         listener.stop()
-        _stop(robot, *(d for d in [deploy] if d))
+        for proc in (robot, deploy):
+            if proc is not None:
+                proc.kill()

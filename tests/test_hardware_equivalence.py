@@ -20,10 +20,10 @@ from lcdp.envs.arm_control import EndEffectorController  # noqa: E402
 from lcdp.eval.evaluate import PolicySpec, make_policy_factory  # noqa: E402
 from lcdp.eval.hardware import channels as ch  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import DeployOptions, build_deploy_diagram  # noqa: E402
-from lcdp.eval.hardware.testing import (  # noqa: E402
-    image_array_message, iiwa_status_message, tiny_checkpoint, wsg_status_message)
 from lcdp.eval.runner import ClosedLoop  # noqa: E402
 from lcdp.policy.system import DiffusionPolicySystem  # noqa: E402
+from lcdp.tests.helpers import (  # noqa: E402
+    image_array_message, iiwa_status_message, tiny_checkpoint, wsg_status_message)
 
 torch.set_num_threads(1)
 TICKS, SEED = 12, 11
@@ -63,7 +63,7 @@ def test_deploy_and_eval_give_the_same_actions(tmp_path):
 
     # ---- deploy diagram on an in-process bus, fed the same frames as hardware would ------------
     lcm = DrakeLcm(f"memq://lcdp_equivalence_{id(tmp_path)}")
-    deploy = build_deploy_diagram(factory(scene), scene.params, lcm, DeployOptions(status_timeout=60, camera_timeout=60))
+    deploy = build_deploy_diagram(factory(scene), scene, lcm, DeployOptions(status_timeout=60, camera_timeout=60))
     assert type(deploy.policy) is type(loop.policy) is DiffusionPolicySystem
     simulator = Simulator(deploy.diagram)
     root = simulator.get_mutable_context()

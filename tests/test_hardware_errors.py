@@ -1,8 +1,7 @@
 """Bad input to `lcdp deploy` / `lcdp sim-robot`, and the safety filter's rules, checked one by one."""
 
-import subprocess
-import sys
 import time
+from urllib.parse import urlsplit
 
 import numpy as np
 import pytest
@@ -11,27 +10,32 @@ pytest.importorskip("pydrake")
 
 from lcdp.eval.hardware import lcm_url  # noqa: E402
 from lcdp.eval.hardware.safety import CommandSafetyFilter  # noqa: E402
-from lcdp.eval.hardware.testing import free_lcm_url, tiny_checkpoint  # noqa: E402
+from lcdp.tests.helpers import run_lcdp  # noqa: E402
 
 
-def _lcdp(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=timeout)
-
-
-@pytest.fixture(scope="module")
-def push_ckpt(tmp_path_factory):
-    return tiny_checkpoint(tmp_path_factory.mktemp("hw_err") / "push", task="push-return", obs="state")
-
-
-def test_pushing_checkpoint_is_refused_for_the_arm(push_ckpt):
-    r = _lcdp("deploy", "grasp-return", "--ckpt", str(push_ckpt), "--lcm", free_lcm_url())
+def test_pushing_checkpoint_is_refused_for_the_arm(tiny_push_ckpt, loopback_lcm_url):
+    r = run_lcdp("deploy", "grasp-return", "--ckpt", tiny_push_ckpt, "--lcm", loopback_lcm_url, timeout=60)
     assert r.returncode == 2, r.stderr
     assert "push-return" in r.stderr and "refused" in r.stderr and "Traceback" not in r.stderr
     # and a pushing task has no hardware at all
-    r = _lcdp("deploy", "push-return", "--ckpt", str(push_ckpt))
+    r = run_lcdp("deploy", "push-return", "--ckpt", tiny_push_ckpt, timeout=60)
     assert r.returncode == 2 and "no hardware counterpart" in r.stderr, r.stderr
-    r = _lcdp("sim-robot", "push-t")
+    assert "deployable tasks: grasp-return" in r.stderr
+    r = run_lcdp("sim-robot", "push-t", timeout=60)
     assert r.returncode == 2 and "no hardware counterpart" in r.stderr, r.stderr
+    r = run_lcdp("sim-robot", "no-such-task", timeout=60)
+    assert r.returncode == 2 and "unknown task 'no-such-task'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_help_lists_the_deployable_tasks_of_the_registry():
+    for command in ("deploy", "sim-robot"):
+        r = run_lcdp(command, "--help", timeout=60)
+        assert r.returncode == 0 and "{grasp-return}" in r.stdout, r.stdout
+
+
+def test_sim_robot_refuses_a_mode_the_task_does_not_have(loopback_lcm_url):
+    r = run_lcdp("sim-robot", "grasp-return", "--mode", "middle", "--lcm", loopback_lcm_url, timeout=60)
+    assert r.returncode == 2 and "has modes left, right" in r.stderr, r.stderr
 
 
 @pytest.mark.parametrize("url, words", [
@@ -46,9 +50,9 @@ def test_bad_lcm_url_is_a_clear_error(url, words):
 
 
 def test_bad_lcm_url_on_the_command_line():
-    r = _lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", "udpm://10.1.2.3:7667?ttl=0")
+    r = run_lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", "udpm://10.1.2.3:7667?ttl=0", timeout=60)
     assert r.returncode == 2 and "not an IPv4 multicast address" in r.stderr, r.stderr
-    r = _lcdp("sim-robot", "grasp-return", "--lcm", "udpm://239.255.76.67:99999?ttl=0")
+    r = run_lcdp("sim-robot", "grasp-return", "--lcm", "udpm://239.255.76.67:99999?ttl=0", timeout=60)
     assert r.returncode == 2 and "port" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
@@ -74,13 +78,30 @@ def test_lcm_url_that_delivers_nothing_is_refused(monkeypatch):
         lcm_url.open_lcm("udpm://239.255.76.67:7667?ttl=0", self_test_timeout=0.3)
 
 
-def test_real_loopback_url_opens():
-    lcm_url.open_lcm(free_lcm_url())
+def test_real_loopback_url_opens_and_delivers(loopback_lcm_url):
+    """The bus `open_lcm` gives carries messages: one published on it is received, unchanged."""
+    bus = lcm_url.open_lcm(loopback_lcm_url)
+    got = []
+    bus.Subscribe("LCDP_TEST_LOOPBACK", got.append)
+    deadline = time.monotonic() + 2.0
+    while not got and time.monotonic() < deadline:
+        bus.Publish("LCDP_TEST_LOOPBACK", b"\x00lcdp\xff")
+        bus.HandleSubscriptions(50)
+    assert got and got[0] == b"\x00lcdp\xff"
+    # ...and only on its own port: a bus on the next port hears nothing of it.
+    port = urlsplit(loopback_lcm_url).port
+    other = lcm_url.open_lcm(loopback_lcm_url.replace(f":{port}?", f":{port + 1}?"))
+    heard = []
+    other.Subscribe("LCDP_TEST_LOOPBACK", heard.append)
+    bus.Publish("LCDP_TEST_LOOPBACK", b"elsewhere")
+    other.HandleSubscriptions(200)
+    assert not heard
 
 
-def test_startup_without_a_robot_times_out_clearly():
+def test_startup_without_a_robot_times_out_clearly(loopback_lcm_url):
     started = time.monotonic()
-    r = _lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", free_lcm_url(), "--startup-timeout", "1")
+    r = run_lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", loopback_lcm_url, "--startup-timeout", "1",
+                 timeout=60)
     assert r.returncode == 2, r.stderr
     assert "no message on IIWA_STATUS" in r.stderr and "sim-robot" in r.stderr and "Nothing was commanded" in r.stderr
     assert time.monotonic() - started < 30

@@ -7,15 +7,17 @@
     DRAKE_RGBD_CAMERA_IMAGES_<cam> ─▶ LcmSubscriberSystem ─▶ LcmImageArrayToImages ─▶ <cam>_image
     LCDP_BRICK_STATE ─▶ LcmSubscriberSystem ─▶ PrivilegedState ─▶ state   (expert / state policies;
                                                                       simulation only)
-    policy system (DiffusionPolicySystem | ExpertPolicySystem) ── action (13) ─▶
-      EndEffectorController (the scene's differential IK, from envs/grasping.py) ──
+    policy system (DiffusionPolicySystem | ExpertPolicySystem) ── action ─▶
+      EndEffectorController (configured as the scene's own, on the scene's ArmDiffIk) ──
         arm_desired_state[:7] (ramped over the period), wsg_position ─▶
       CommandSafetyFilter (joint limits, step limit, gripper range, lost-status HOLD) ─▶
         IiwaCommandSender (position_only) ─▶ LcmPublisherSystem IIWA_COMMAND        (200 Hz)
         SchunkWsgCommandSender            ─▶ LcmPublisherSystem SCHUNK_WSG_COMMAND  (20 Hz)
 
-Proprio is computed here, from measured joint positions by forward kinematics of the arm model
-(the same 7-joint model and grasp frame the scene's diff IK uses) and the measured WSG opening:
+Everything task-specific comes from the task's scene (a GraspScene built without cameras, from the
+TaskDef's scenario): the rate, the dims of `proprio` and `state`, the controller's configuration
+and its differential IK. Proprio is computed here, from measured joint positions by forward
+kinematics of that diff IK's arm model (the scene's own grasp frame) and the measured WSG opening:
 the hardware has no other end-effector measurement.
 """
 
@@ -53,14 +55,14 @@ from lcdp.eval.hardware.watch import LcmWatch
 
 
 class ArmProprio(LeafSystem):
-    """Measured joints (7) and WSG state (opening, speed) -> proprio (13): FK of the grasp frame + opening."""
+    """Measured joints and WSG state (opening, speed) -> proprio: FK of the grasp frame + opening."""
 
-    def __init__(self, ik: ArmDiffIk):
+    def __init__(self, ik: ArmDiffIk, proprio_dim: int):
         super().__init__()
         self.ik = ik
-        self.DeclareVectorInputPort("iiwa_position_measured", 7)
+        self.DeclareVectorInputPort("iiwa_position_measured", ik.plant.num_positions())
         self.DeclareVectorInputPort("wsg_state_measured", 2)
-        self.DeclareVectorOutputPort("proprio", 13, self._calc)
+        self.DeclareVectorOutputPort("proprio", proprio_dim, self._calc)
 
     def proprio(self, q, width) -> np.ndarray:
         return pose_to_vector(self.ik.fk(np.asarray(q, float)), float(width))
@@ -72,15 +74,18 @@ class ArmProprio(LeafSystem):
 
 
 class PrivilegedState(LeafSystem):
-    """The scene's 17-wide `state` rebuilt from LCM: brick pose (9, from LCDP_BRICK_STATE), measured
-    joints (7) and measured opening (1). Only `lcdp sim-robot` publishes the brick pose."""
+    """The scene's `state` rebuilt from LCM: brick pose (9, from LCDP_BRICK_STATE), measured joints
+    and measured opening (1). Only `lcdp sim-robot` publishes the brick pose."""
 
-    def __init__(self):
+    def __init__(self, n_joints: int, state_dim: int):
         super().__init__()
+        if ch.BRICK_STATE_DIM + n_joints + 1 != state_dim:
+            raise ValueError(f"the scene's state has {state_dim} entries, not brick pose ({ch.BRICK_STATE_DIM}) "
+                             f"+ {n_joints} joints + opening: {ch.BRICK_STATE} cannot rebuild it")
         self.DeclareAbstractInputPort("brick_scope", AbstractValue.Make(lcmt_scope()))
-        self.DeclareVectorInputPort("iiwa_position_measured", 7)
+        self.DeclareVectorInputPort("iiwa_position_measured", n_joints)
         self.DeclareVectorInputPort("wsg_state_measured", 2)
-        self.DeclareVectorOutputPort("state", 17, self._calc)
+        self.DeclareVectorOutputPort("state", state_dim, self._calc)
 
     @staticmethod
     def brick(msg) -> np.ndarray:
@@ -120,16 +125,34 @@ class DeployDiagram:
     required: list[str]  # channels the startup waits for
     inputs: list[str] = field(default_factory=list)  # the policy system's inputs
 
+    @property
+    def n_joints(self) -> int:
+        return self.controller.ik.plant.num_positions()
+
     def contexts(self, root):
         return {name: getattr(self, name).GetMyMutableContextFromRoot(root)
                 for name in ("policy", "controller", "safety", "proprio")}
 
 
-def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions | None = None) -> DeployDiagram:
+def controller_like(controller: EndEffectorController) -> EndEffectorController:
+    """A new EndEffectorController configured as `controller` (the scene's), on the same ArmDiffIk.
+
+    A system belongs to one diagram, so the deploy diagram cannot hold the scene's own controller;
+    this one has its diff IK (a pure function of its arguments), workspace box, opening range and
+    projection tolerance.
+    """
+    workspace = {axis: (float(lo), float(hi)) for axis, lo, hi in zip("xyz", controller.box_lo, controller.box_hi)}
+    return EndEffectorController(controller.ik, (controller.width_lo, controller.width_hi), workspace,
+                                 controller.projection_tolerance)
+
+
+def build_deploy_diagram(policy_system, scene, lcm, options: DeployOptions | None = None) -> DeployDiagram:
     """Wire `policy_system` (any LeafSystem with an `action` output and inputs among
-    overhead_image / wrist_image / proprio / state) to the LCM hardware interface on `lcm`."""
+    overhead_image / wrist_image / proprio / state) to the LCM hardware interface on `lcm`, with the
+    controller, rate and dims of `scene` (the task's arm scene; its own diagram is not used)."""
     options = options or DeployOptions()
-    period = 1.0 / float(task["control_rate"])
+    ik, dims = scene.controller.ik, scene.spec.dims
+    n_joints = ik.plant.num_positions()
     builder = DiagramBuilder()
     # One LcmInterfaceSystem of our own pumps the bus (never an object from LcmBuses.Find()).
     interface = builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
@@ -139,7 +162,7 @@ def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions 
             channel, lcm_type, interface, use_cpp_serializer=cpp))
 
     iiwa_sub = subscriber(ch.IIWA_STATUS, lcmt_iiwa_status)
-    iiwa_status = builder.AddNamedSystem("iiwa_status", IiwaStatusReceiver(7))
+    iiwa_status = builder.AddNamedSystem("iiwa_status", IiwaStatusReceiver(n_joints))
     builder.Connect(iiwa_sub.get_output_port(), iiwa_status.get_input_port())
     wsg_sub = subscriber(ch.WSG_STATUS, lcmt_schunk_wsg_status)
     wsg_status = builder.AddNamedSystem("wsg_status", SchunkWsgStatusReceiver())
@@ -147,8 +170,7 @@ def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions 
     q_measured = iiwa_status.GetOutputPort("position_measured")
     wsg_measured = wsg_status.GetOutputPort("state")
 
-    fk = ArmDiffIk(task, period)  # its own plant context: FK never disturbs the controller's IK
-    proprio = builder.AddNamedSystem("proprio", ArmProprio(fk))
+    proprio = builder.AddNamedSystem("proprio", ArmProprio(ik, dims["proprio"]))
     builder.Connect(q_measured, proprio.get_input_port(0))
     builder.Connect(wsg_measured, proprio.get_input_port(1))
 
@@ -171,7 +193,7 @@ def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions 
             timeouts[channel] = max(options.camera_timeout, options.status_timeout)
         elif name == "state":
             sub = subscriber(ch.BRICK_STATE, lcmt_scope, cpp=False)
-            state = builder.AddNamedSystem("privileged_state", PrivilegedState())
+            state = builder.AddNamedSystem("privileged_state", PrivilegedState(n_joints, dims["state"]))
             builder.Connect(sub.get_output_port(), state.get_input_port(0))
             builder.Connect(q_measured, state.get_input_port(1))
             builder.Connect(wsg_measured, state.get_input_port(2))
@@ -182,27 +204,25 @@ def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions 
             raise ValueError(f"the policy system has an input {name!r} that the hardware interface "
                              f"cannot feed (it feeds proprio, <camera>_image and, in simulation, state)")
 
-    ik = ArmDiffIk(task, period)
-    controller = builder.AddNamedSystem("ee_controller", EndEffectorController(
-        ik, tuple(float(v) for v in task["wsg_opening_range"]), task["workspace"],
-        float(task["rotation_projection_tolerance"])))
+    controller = builder.AddNamedSystem("ee_controller", controller_like(scene.controller))
     builder.Connect(policy.GetOutputPort("action"), controller.GetInputPort("action"))
 
     watch = LcmWatch(lcm, sorted(set(required) | {ch.IIWA_STATUS, ch.WSG_STATUS}))
-    lo = fk.plant.GetPositionLowerLimits() + options.joint_limit_margin
-    hi = fk.plant.GetPositionUpperLimits() - options.joint_limit_margin
+    lo = ik.plant.GetPositionLowerLimits() + options.joint_limit_margin
+    hi = ik.plant.GetPositionUpperLimits() - options.joint_limit_margin
     safety = builder.AddNamedSystem("safety", CommandSafetyFilter(
-        q_lo=lo, q_hi=hi, v_max=options.velocity_fraction * fk.plant.GetVelocityUpperLimits(),
-        width_range=task["wsg_opening_range"], period=options.command_period, watch=watch,
+        q_lo=lo, q_hi=hi, v_max=options.velocity_fraction * ik.plant.GetVelocityUpperLimits(),
+        width_range=(controller.width_lo, controller.width_hi), period=options.command_period, watch=watch,
         timeouts=timeouts))
-    take_q = builder.AddNamedSystem("arm_desired_position", MatrixGain(np.hstack([np.eye(7), np.zeros((7, 7))])))
+    take_q = builder.AddNamedSystem("arm_desired_position", MatrixGain(
+        np.hstack([np.eye(n_joints), np.zeros((n_joints, n_joints))])))
     builder.Connect(controller.GetOutputPort("arm_desired_state"), take_q.get_input_port())
     builder.Connect(take_q.get_output_port(), safety.GetInputPort("iiwa_position_desired"))
     builder.Connect(controller.GetOutputPort("wsg_position"), safety.GetInputPort("wsg_position_desired"))
     builder.Connect(q_measured, safety.GetInputPort("iiwa_position_measured"))
     builder.Connect(wsg_measured, safety.GetInputPort("wsg_state_measured"))
 
-    iiwa_cmd = builder.AddNamedSystem("iiwa_command", IiwaCommandSender(7, IiwaControlMode.kPositionOnly))
+    iiwa_cmd = builder.AddNamedSystem("iiwa_command", IiwaCommandSender(n_joints, IiwaControlMode.kPositionOnly))
     builder.Connect(safety.GetOutputPort("iiwa_position_command"), iiwa_cmd.GetInputPort("position"))
     iiwa_pub = builder.AddNamedSystem("pub_IIWA_COMMAND", LcmPublisherSystem.Make(
         ch.IIWA_COMMAND, lcmt_iiwa_command, interface, publish_period=options.command_period,
@@ -221,12 +241,12 @@ def build_deploy_diagram(policy_system, task: dict, lcm, options: DeployOptions 
                          interface, required, inputs)
 
 
-def decode_initial(watch: LcmWatch) -> tuple[np.ndarray, float]:
+def decode_initial(watch: LcmWatch, n_joints: int) -> tuple[np.ndarray, float]:
     """(measured joints, measured opening) from the last IIWA_STATUS and SCHUNK_WSG_STATUS seen."""
     iiwa = lcmt_iiwa_status.decode(watch.stats[ch.IIWA_STATUS].payload)
     wsg = lcmt_schunk_wsg_status.decode(watch.stats[ch.WSG_STATUS].payload)
-    if iiwa.num_joints != 7:
-        raise ValueError(f"IIWA_STATUS reports {iiwa.num_joints} joints; this deploy drives a 7-joint iiwa")
+    if iiwa.num_joints != n_joints:
+        raise ValueError(f"IIWA_STATUS reports {iiwa.num_joints} joints; this deploy drives a {n_joints}-joint iiwa")
     return np.asarray(iiwa.joint_position_measured, float), float(wsg.actual_position_mm) / 1000.0
 
 
@@ -241,8 +261,8 @@ def hold_messages(q, width, utime: int) -> tuple[bytes, bytes]:
     """IIWA_COMMAND and SCHUNK_WSG_COMMAND payloads that hold `q` and `width` (sent at shutdown)."""
     iiwa = lcmt_iiwa_command()
     iiwa.utime = int(utime)
-    iiwa.num_joints = 7
     iiwa.joint_position = [float(v) for v in q]
+    iiwa.num_joints = len(iiwa.joint_position)
     iiwa.num_torques = 0
     iiwa.joint_torque = []
     wsg = lcmt_schunk_wsg_command()

@@ -1,4 +1,4 @@
-"""The robot side in simulation (`lcdp sim-robot`): the grasp-and-return cell behind Drake's drivers.
+"""The robot side in simulation (`lcdp sim-robot`): a deployable task's cell (grasp-and-return's) behind Drake's drivers.
 
     LcmInterfaceSystem(DrakeLcm(url))   pumps the drivers' subscriptions
     IIWA_COMMAND ─▶ IiwaDriver (position_only, SimIiwaDriver: inverse-dynamics position control
@@ -8,48 +8,32 @@
     GraspObservation (the scene's) ─▶ `state`, `proprio` for the task monitor (read by the CLI loop)
                                   ─▶ brick pose (9) ─▶ LcmScopeSystem ─▶ LCDP_BRICK_STATE (10 Hz)
 
-The drivers, the cameras and the models are those of models/scenarios/grasp_return.yaml (its
-`model_drivers:` and `cameras:`), applied with ApplyDriverConfigs / ApplyCameraConfig exactly as
-the manipulation course's hardware station does; only the plant's own PD controllers and the
-scene's diff-IK controller (envs/grasping.py) are absent: that part now runs in `lcdp deploy`.
+The drivers, the cameras and the models are those of the task's scenario YAML (the TaskDef's
+`scenario`: its `directives:`, `model_drivers:` and `cameras:`, read into envs/scene.Scenario, the
+one scenario schema), applied with ApplyDriverConfigs / ApplyCameraConfig exactly as the
+manipulation course's hardware station does; only the plant's own PD controllers and the scene's
+diff-IK controller (envs/arm_control.py) are absent: that part runs in `lcdp deploy`.
 """
 
-# (no `from __future__ import annotations`: yaml_load_typed reads the dataclass's real types)
-import typing
-from dataclasses import dataclass, field
+from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
 from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams
-from pydrake.manipulation import ApplyDriverConfigs, IiwaDriver, SchunkWsgDriver, ZeroForceDriver
-from pydrake.multibody.parsing import ModelDirective, ModelDirectives, ProcessModelDirectives
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.manipulation import ApplyDriverConfigs
 from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.parsing import ModelDirectives, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.lcm import LcmBuses, LcmInterfaceSystem, LcmScopeSystem
 from pydrake.systems.primitives import MatrixGain
-from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
+from pydrake.systems.sensors import ApplyCameraConfig
 
+from lcdp.envs import TaskDef
 from lcdp.envs.grasping import GraspObservation, GraspScene
-from lcdp.envs.scene import RENDERER_NAME, make_parser
+from lcdp.envs.scene import RENDERER_NAME, load_scenario, make_parser
 from lcdp.eval.hardware import channels as ch
-from lcdp.models import scenario_path
-
-
-@dataclass
-class StationScenario:
-    """The scenario YAML with its driver section (envs/scene.Scenario leaves `model_drivers` out)."""
-
-    directives: typing.List[ModelDirective] = field(default_factory=list)
-    plant_config: MultibodyPlantConfig = field(default_factory=MultibodyPlantConfig)
-    cameras: typing.Mapping[str, CameraConfig] = field(default_factory=dict)
-    model_drivers: typing.Mapping[str, typing.Union[IiwaDriver, SchunkWsgDriver, ZeroForceDriver]] = field(
-        default_factory=dict)
-
-
-def load_station_scenario(name: str = "grasp_return") -> StationScenario:
-    return yaml_load_typed(schema=StationScenario, filename=str(scenario_path(name)),
-                           allow_yaml_with_no_schema=True)
 
 
 @dataclass
@@ -59,6 +43,8 @@ class SimRobot:
     scene: GraspScene  # task logic (places, monitor, initial conditions); its own diagram is unused
     observation: GraspObservation
     brick_body: object
+    arm: object  # model instances of the arm and the gripper in `plant`
+    wsg: object
     lcm: object
     cameras: list[str]
 
@@ -67,11 +53,10 @@ class SimRobot:
         context = plant.GetMyMutableContextFromRoot(root_context)
         plant.SetFreeBodyPose(context, self.brick_body, scene.brick_rest_pose(ic.brick_xy, ic.brick_yaw, scene.mat_z))
         plant.SetFreeBodySpatialVelocity(context, self.brick_body, SpatialVelocity(np.zeros(3), np.zeros(3)))
-        arm, wsg = plant.GetModelInstanceByName("iiwa"), plant.GetModelInstanceByName("wsg")
-        plant.SetPositions(context, arm, np.asarray(ic.q_arm, float))
-        plant.SetVelocities(context, arm, np.zeros(7))
-        plant.SetPositions(context, wsg, [-ic.gripper_width / 2, ic.gripper_width / 2])
-        plant.SetVelocities(context, wsg, np.zeros(2))
+        plant.SetPositions(context, self.arm, np.asarray(ic.q_arm, float))
+        plant.SetVelocities(context, self.arm, np.zeros(len(ic.q_arm)))
+        plant.SetPositions(context, self.wsg, [-ic.gripper_width / 2, ic.gripper_width / 2])
+        plant.SetVelocities(context, self.wsg, np.zeros(2))
 
     def observe(self, root_context) -> dict:
         context = self.observation.GetMyContextFromRoot(root_context)
@@ -79,12 +64,14 @@ class SimRobot:
                 for name in ("proprio", "state")}
 
 
-def build_sim_robot(lcm, *, cameras: bool = True, meshcat=None, scenario_name: str = "grasp_return") -> SimRobot:
-    scenario = load_station_scenario(scenario_name)
-    scene = GraspScene(scenario_name, cameras=False)
+def build_sim_robot(task: TaskDef, lcm, *, cameras: bool = True, meshcat=None) -> SimRobot:
+    """The cell of `task` (a deployable TaskDef) behind Drake's LCM drivers on `lcm`."""
+    scene = task.make_scene(cameras=False)
+    scenario, _, packages = load_scenario(task.scenario_path())
     builder = DiagramBuilder()
+    # (as envs.scene.add_plant, keeping the directives' model infos, which the drivers need)
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
-    added = ProcessModelDirectives(ModelDirectives(directives=scenario.directives), make_parser(plant))
+    added = ProcessModelDirectives(ModelDirectives(directives=scenario.directives), make_parser(plant, packages))
     plant.Finalize()
 
     builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
@@ -104,10 +91,10 @@ def build_sim_robot(lcm, *, cameras: bool = True, meshcat=None, scenario_name: s
             ApplyCameraConfig(config=config, builder=builder, plant=plant, scene_graph=scene_graph, lcm=lcm)
             camera_names.append(config.name)
 
-    task = scene.params
-    arm = plant.GetModelInstanceByName(task["robot_model"])
-    wsg = plant.GetModelInstanceByName(task["gripper_model"])
-    brick_body = plant.GetBodyByName(task["object_model"], plant.GetModelInstanceByName(task["object_model"]))
+    params = scene.params
+    arm = plant.GetModelInstanceByName(params["robot_model"])
+    wsg = plant.GetModelInstanceByName(params["gripper_model"])
+    brick_body = plant.GetBodyByName(params["object_model"], plant.GetModelInstanceByName(params["object_model"]))
     arm_joints = [plant.GetJointByName(f"iiwa_joint_{k}", arm) for k in range(1, 8)]
     left = plant.GetJointByName("left_finger_sliding_joint", wsg)
     right = plant.GetJointByName("right_finger_sliding_joint", wsg)
@@ -117,7 +104,7 @@ def build_sim_robot(lcm, *, cameras: bool = True, meshcat=None, scenario_name: s
         [j.position_start() for j in arm_joints], (left.position_start(), right.position_start())))
     builder.Connect(plant.get_body_poses_output_port(), observation.GetInputPort("body_poses"))
     builder.Connect(plant.get_state_output_port(), observation.GetInputPort("plant_state"))
-    select = builder.AddNamedSystem("brick_pose", MatrixGain(np.eye(ch.BRICK_STATE_DIM, 17)))
+    select = builder.AddNamedSystem("brick_pose", MatrixGain(np.eye(ch.BRICK_STATE_DIM, scene.spec.dims["state"])))
     builder.Connect(observation.GetOutputPort("state"), select.get_input_port())
     LcmScopeSystem.AddToBuilder(builder, lcm, select.get_output_port(), ch.BRICK_STATE, scene.control_period)
     if meshcat is not None:
@@ -126,4 +113,4 @@ def build_sim_robot(lcm, *, cameras: bool = True, meshcat=None, scenario_name: s
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
     diagram = builder.Build()
     diagram.set_name("lcdp_sim_robot")
-    return SimRobot(diagram, plant, scene, observation, brick_body, lcm, camera_names)
+    return SimRobot(diagram, plant, scene, observation, brick_body, arm, wsg, lcm, camera_names)

@@ -1,10 +1,12 @@
-"""`lcdp deploy grasp-return --ckpt PATH`: run a policy against Drake's LCM hardware drivers.
+"""`lcdp deploy TASK --ckpt PATH`: run a policy against Drake's LCM hardware drivers.
 
 The policy system is built by the same factory `lcdp eval` uses (`make_policy_factory`), so a
 checkpoint runs here in the very `DiffusionPolicySystem` it was evaluated in; only what sits around
 it differs: LCM status receivers and camera decoders instead of the simulated scene, and the
 scene's differential IK followed by a safety filter and Drake's command senders instead of the
-plant's controllers (diagram: `lcdp.eval.hardware.deploy_diagram`).
+plant's controllers (diagram: `lcdp.eval.hardware.deploy_diagram`). TASK is a deployable task of
+the registry (`TaskDef.deployable`); its scene, built without cameras from the TaskDef's scenario,
+gives the controller, the dims and the rate.
 
 Startup waits (`--startup-timeout`) for IIWA_STATUS, SCHUNK_WSG_STATUS and every stream the policy
 reads, then starts every command from the measured robot. The run ends at `--duration`, on Ctrl-C
@@ -27,13 +29,13 @@ import numpy as np
 
 from lcdp.eval.hardware import channels as ch
 from lcdp.eval.hardware.stop import StopRequest
+from lcdp.eval.hardware.tasks import add_task_argument, deployable_task
 
-ARM_TASKS = ("grasp-return",)
 EXIT_HOLD = 3
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("task", help="grasp-return (the iiwa + Schunk WSG task)")
+    add_task_argument(parser, "the task whose policy drives the cell")
     parser.add_argument("--ckpt", metavar="PATH", help="checkpoint directory (or a run directory: its latest)")
     parser.add_argument("--policy", choices=("checkpoint", "expert"), default=None,
                         help="`expert`: the scripted expert (needs the brick pose on "
@@ -62,19 +64,20 @@ def _log(line: str) -> None:
     print(f"lcdp deploy: {line}", file=sys.stderr, flush=True)
 
 
-def check_checkpoint_for_arm(ckpt: str, task: str) -> dict:
-    """Refuse, with a clear message, a checkpoint that is not an arm (grasp-return) policy."""
+def check_checkpoint_for_arm(ckpt: str, spec) -> dict:
+    """Refuse, with a clear message, a checkpoint that is not a policy of the task `spec` (a TaskSpec)
+    describes, with its action and proprio dims."""
     from lcdp.policy.checkpoint import read_checkpoint_config
 
     directory, meta = read_checkpoint_config(Path(ckpt))
     ck_task = (meta.get("task") or {}).get("task")
     dims = (meta.get("task") or {}).get("dims") or {}
-    if ck_task != task or int(dims.get("action", 0) or 0) != 13 or int(dims.get("proprio", 0) or 0) != 13:
+    if ck_task != spec.name or any(int(dims.get(key, 0) or 0) != spec.dims[key] for key in ("action", "proprio")):
         raise ValueError(
             f"checkpoint {directory} is a {ck_task!r} policy (action dim {dims.get('action')}, proprio dim "
-            f"{dims.get('proprio')}); `lcdp deploy {task}` drives an iiwa arm + Schunk WSG with 13-D "
-            f"end-effector actions and needs a {task} checkpoint. Pushing policies have no hardware "
-            f"counterpart here: refused")
+            f"{dims.get('proprio')}); `lcdp deploy {spec.name}` drives an iiwa arm + Schunk WSG with "
+            f"{spec.dims['action']}-D end-effector actions and needs a {spec.name} checkpoint. Pushing policies "
+            f"have no hardware counterpart here: refused")
     return meta
 
 
@@ -137,13 +140,12 @@ class Timed:
 
 
 def make_policy_system(args, scene):
-    """(policy system, a description) from the same factory `lcdp eval` uses."""
+    """(policy system, its PolicySpec) from the same factory `lcdp eval` uses."""
     from lcdp.eval.evaluate import PolicySpec, make_policy_factory
 
     if args.policy == "expert":
-        return make_policy_factory(PolicySpec("expert"), args.task)(scene), PolicySpec("expert")
+        spec = PolicySpec("expert")
     else:
-        check_checkpoint_for_arm(args.ckpt, args.task)
         spec = PolicySpec("checkpoint", ckpt=args.ckpt, device=args.device, context=args.context,
                           n_action_steps=args.n_action_steps)
     return make_policy_factory(spec, args.task)(scene), spec
@@ -167,13 +169,11 @@ def expert_initial_condition(scene, brick: np.ndarray, q0: np.ndarray, width0: f
 
 
 def run(args) -> int:
-    if args.task not in ARM_TASKS:
-        raise ValueError(f"`lcdp deploy` drives an iiwa arm + Schunk WSG; task {args.task!r} is a planar "
-                         f"pusher scene with no hardware counterpart (deployable: {', '.join(ARM_TASKS)})")
+    task = deployable_task(args.task, "deploy")
     if args.policy is None:
         args.policy = "checkpoint" if args.ckpt else None
     if args.policy is None:
-        raise ValueError("give --ckpt PATH (a grasp-return checkpoint) or --policy expert")
+        raise ValueError(f"give --ckpt PATH (a {args.task} checkpoint) or --policy expert")
     if args.policy == "checkpoint" and not args.ckpt:
         raise ValueError("--policy checkpoint needs --ckpt PATH")
     if args.policy == "expert" and args.ckpt:
@@ -181,27 +181,28 @@ def run(args) -> int:
     for name in ("status_timeout", "camera_timeout", "startup_timeout", "command_rate", "realtime_rate"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive")
+    # The task's scene without cameras: its controller, dims, rate, time limit and expert geometry.
+    scene = task.make_scene(cameras=False)
     if args.policy == "checkpoint":
-        check_checkpoint_for_arm(args.ckpt, args.task)  # before anything slow
+        check_checkpoint_for_arm(args.ckpt, scene.spec)  # before anything slow
 
     import torch
     from pydrake.systems.analysis import Simulator
 
-    import lcdp.envs
+    from lcdp.envs.arm_control import EndEffectorController
     from lcdp.eval.hardware.deploy_diagram import (
         DeployOptions, build_deploy_diagram, decode_brick, decode_initial, hold_messages)
     from lcdp.eval.hardware.lcm_url import open_lcm
 
     torch.set_num_threads(max(1, args.threads))
     lcm = open_lcm(args.lcm)
-    scene = lcdp.envs.make_scene(args.task, cameras=False)  # task constants and expert geometry only
     system, spec = make_policy_system(args, scene)
-    if "state" in [system.get_input_port(i).get_name() for i in range(system.num_input_ports())]:
-        _log(f"this policy reads the privileged state: the brick pose comes from {ch.BRICK_STATE}, "
-             f"which only `lcdp sim-robot` publishes (a real cell has no such feed)")
     options = DeployOptions(command_period=1.0 / args.command_rate, status_timeout=args.status_timeout,
                             camera_timeout=args.camera_timeout)
-    deploy = build_deploy_diagram(system, scene.params, lcm, options)
+    deploy = build_deploy_diagram(system, scene, lcm, options)
+    if "state" in deploy.inputs:
+        _log(f"this policy reads the privileged state: the brick pose comes from {ch.BRICK_STATE}, "
+             f"which only `lcdp sim-robot` publishes (a real cell has no such feed)")
     duration = float(args.duration if args.duration is not None else scene.spec.time_limit)
     period = scene.control_period
 
@@ -213,14 +214,12 @@ def run(args) -> int:
             f"no message on {', '.join(missing)} within {args.startup_timeout:g} s on LCM URL {args.lcm!r}: is the "
             f"robot's driver (or `lcdp sim-robot {args.task} --lcm {args.lcm}`) running on the same URL? "
             f"Nothing was commanded.")
-    q0, width0 = decode_initial(deploy.watch)
+    q0, width0 = decode_initial(deploy.watch, deploy.n_joints)
 
     latency = CommandLatency(lcm)
     simulator = Simulator(deploy.diagram)
     root = simulator.get_mutable_context()
     contexts = deploy.contexts(root)
-    from lcdp.envs.arm_control import EndEffectorController
-
     contexts["controller"].SetDiscreteState(EndEffectorController.initial_state(q0, width0))
     initial_action = deploy.proprio.proprio(q0, width0)
     ic = None

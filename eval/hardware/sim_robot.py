@@ -1,12 +1,13 @@
-"""`lcdp sim-robot grasp-return`: the robot side of the hardware interface, simulated, in its own process.
+"""`lcdp sim-robot TASK`: the robot side of the hardware interface, simulated, in its own process.
 
-The grasp-and-return cell with Drake's IiwaDriver and SchunkWsgDriver in LCM mode and both cameras
-publishing `lcmt_image_array` (see `lcdp.eval.hardware.sim_diagram`), paced to real time, so that
-`lcdp deploy` on the same LCM URL cannot tell it from the real robot. The task monitor (the same
-one eval scores with) watches the brick; the run ends when the task is over (the brick returned
-somewhere, or dropped), at `--duration`, or on Ctrl-C / SIGTERM, and prints the outcome as its last
-line, one JSON object (SPEC §9): task_success, manipulation_completion, events, and the figures of
-the run (real-time factor, command rates).
+The cell of a deployable task (grasp-and-return) with Drake's IiwaDriver and SchunkWsgDriver in
+LCM mode and both cameras publishing `lcmt_image_array` (see `lcdp.eval.hardware.sim_diagram`),
+paced to real time, so that `lcdp deploy` on the same LCM URL cannot tell it from the real robot.
+The task monitor (the same one eval scores with) watches the brick; the run ends when the task is
+over (the brick returned somewhere, or dropped), at `--duration`, or on Ctrl-C / SIGTERM, and
+prints the episode outcome (`envs.monitor.episode_outcome`, with `--duration` as the time limit)
+as its last line, one JSON object (SPEC §9): task_success, manipulation_completion, events,
+failure_reason, done, and the figures of the run (real-time factor, command rates).
 """
 
 from __future__ import annotations
@@ -19,18 +20,18 @@ import numpy as np
 
 from lcdp.eval.hardware import channels as ch
 from lcdp.eval.hardware.stop import StopRequest
-
-ARM_TASKS = ("grasp-return",)
+from lcdp.eval.hardware.tasks import add_task_argument, deployable_task
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("task", help="the scene to simulate: grasp-return (the arm + gripper task)")
+    add_task_argument(parser, "the cell to simulate")
     parser.add_argument("--lcm", default=ch.DEFAULT_LCM_URL, metavar="URL",
                         help=f"LCM URL shared with `lcdp deploy` (default {ch.DEFAULT_LCM_URL}: this machine only)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulated seconds before giving up (default: the task's time limit)")
     parser.add_argument("--seed", type=int, default=0, help="initial condition seed (brick pose on its mat)")
-    parser.add_argument("--mode", choices=("left", "right"), default="left", help="which mat the brick starts on")
+    parser.add_argument("--mode", default=None, help="the spawn mode, e.g. which mat the brick starts on "
+                        "(one of the task's modes; default: its first)")
     parser.add_argument("--no-cameras", action="store_true",
                         help="do not render or publish camera images (expert / state policies only)")
     parser.add_argument("--realtime-rate", type=float, default=1.0,
@@ -39,14 +40,17 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    if args.task not in ARM_TASKS:
-        raise ValueError(f"sim-robot simulates the iiwa + Schunk WSG cell of grasp-return; "
-                         f"task {args.task!r} has no hardware counterpart")
+    task = deployable_task(args.task, "sim-robot")
+    if args.mode is None:
+        args.mode = task.modes[0]
+    if args.mode not in task.modes:
+        raise ValueError(f"--mode {args.mode!r}: {args.task} has modes {', '.join(task.modes)}")
     if args.realtime_rate <= 0:
         raise ValueError("--realtime-rate must be positive")
     from drake import lcmt_schunk_wsg_command
     from pydrake.systems.analysis import Simulator
 
+    from lcdp.envs.monitor import episode_outcome
     from lcdp.eval.hardware.lcm_url import open_lcm
     from lcdp.eval.hardware.sim_diagram import build_sim_robot
     from lcdp.eval.hardware.watch import LcmWatch
@@ -58,7 +62,7 @@ def run(args) -> int:
 
         meshcat = Meshcat(MeshcatParams(host="localhost"))
         print(f"lcdp sim-robot: Meshcat at {meshcat.web_url()}", file=sys.stderr, flush=True)
-    robot = build_sim_robot(lcm, cameras=not args.no_cameras, meshcat=meshcat)
+    robot = build_sim_robot(task, lcm, cameras=not args.no_cameras, meshcat=meshcat)
     scene = robot.scene
     duration = float(args.duration if args.duration is not None else scene.spec.time_limit)
     period = scene.control_period
@@ -77,7 +81,7 @@ def run(args) -> int:
     simulator.Initialize()
 
     stop = StopRequest()
-    print(f"lcdp sim-robot: grasp-return, brick on the {args.mode} mat (seed {args.seed}), {duration:.0f} s; "
+    print(f"lcdp sim-robot: {args.task}, brick on the {args.mode} mat (seed {args.seed}), {duration:.0f} s; "
           f"LCM {args.lcm}: publishing {ch.IIWA_STATUS}, {ch.WSG_STATUS}, "
           + "".join(f"{ch.camera_channel(c)}, " for c in robot.cameras)
           + f"{ch.BRICK_STATE}; listening on {ch.IIWA_COMMAND}, {ch.WSG_COMMAND}", file=sys.stderr, flush=True)
@@ -88,31 +92,31 @@ def run(args) -> int:
     steps = 0
     first_command_t = None
     limit = int(round(duration / period))
+    time_limit = limit * period  # the run's own limit, on the policy-step grid
     while True:
         obs = robot.observe(context)
         scene.update_monitor(monitor, context.get_time(), obs)
+        outcome = episode_outcome(monitor, context.get_time(), time_limit)
         if monitor.done:
             ended = "task_over"
             break
         if stop.signal is not None:
             ended = f"stopped ({stop.signal})"
             break
-        if steps >= limit:
+        if outcome["done"]:
             break
         steps += 1
         simulator.AdvanceTo(steps * period)
         if first_command_t is None and watch.stats[ch.IIWA_COMMAND].count:
             first_command_t = context.get_time()
     wall = time.monotonic() - started
-    outcome = monitor.outcome()
     record = {
         "task": args.task,
         "mode": args.mode,
         "seed": args.seed,
+        **outcome,
         "task_success": bool(outcome["task_success"]),
         "manipulation_completion": bool(outcome["manipulation_completion"]),
-        "events": outcome["events"],
-        "failure_reason": monitor.failure_reason or (None if outcome["task_success"] else "timeout"),
         "ended": ended,
         "sim_time": round(context.get_time(), 3),
         "wall_time": round(wall, 3),
