@@ -14,7 +14,7 @@ import lcdp.envs  # noqa: E402
 from lcdp.eval.evaluate import PolicySpec, make_policy_factory  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import build_deploy_diagram  # noqa: E402
 from lcdp.eval.hardware.sim_diagram import build_sim_robot  # noqa: E402
-from lcdp.eval.hardware.tasks import deployable_task  # noqa: E402
+from lcdp.eval.hardware.deployable import deployable_task  # noqa: E402
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ hardware station):
                               ◀─ LCDP_BRICK_STATE (lcmt_scope: brick position + 2 rotation columns)
 
 Modules: `deploy` and `sim_robot` (the two commands), `deploy_diagram` and `sim_diagram` (their
-diagrams), `tasks` (which registered tasks are deployable), `channels` (names, default URL),
+diagrams), `deployable` (which registered tasks have a cell), `channels` (names, default URL),
 `lcm_url` (checking and opening an LCM URL), `watch` (arrival times of every channel, for startup
 waits and the lost-status watchdog), `safety` (the joint/gripper command filter), `stop` (Ctrl-C).
 Both sides build their cell from the task's scene and scenario (`lcdp.envs.TASKS`), never from a

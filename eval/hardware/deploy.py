@@ -29,7 +29,7 @@ import numpy as np
 
 from lcdp.eval.hardware import channels as ch
 from lcdp.eval.hardware.stop import StopRequest
-from lcdp.eval.hardware.tasks import add_task_argument, deployable_task
+from lcdp.eval.hardware.deployable import add_task_argument, deployable_task
 
 EXIT_HOLD = 3
 

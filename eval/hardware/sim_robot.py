@@ -20,7 +20,7 @@ import numpy as np
 
 from lcdp.eval.hardware import channels as ch
 from lcdp.eval.hardware.stop import StopRequest
-from lcdp.eval.hardware.tasks import add_task_argument, deployable_task
+from lcdp.eval.hardware.deployable import add_task_argument, deployable_task
 
 
 def add_arguments(parser) -> None:
