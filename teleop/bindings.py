@@ -1,4 +1,7 @@
-"""What each key and gamepad control does, per task. One table feeds the Meshcat panel, `--help` and the README.
+"""What each key and gamepad control does, per robot kind. One table feeds the Meshcat panel, `--help` and the README.
+
+A task's bindings follow its `TaskDef.robot`: `lcdp.envs.PUSHER` (planar moves) or `lcdp.envs.ARM`
+(planar moves, up/down, yaw and the gripper), whatever the task is called.
 
 Keys are Meshcat buttons: `Meshcat.AddButton(label, keycode)` turns every keydown of `keycode` in a
 connected browser (a held key autorepeats) into one click of the button, and the teleop loop turns
@@ -14,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from lcdp.envs import ARM, PUSHER, TASKS
+
 
 @dataclass(frozen=True)
 class KeyBinding:
@@ -26,13 +31,13 @@ class KeyBinding:
 SAVE, DISCARD, RESET, QUIT, GRIPPER = "save", "discard", "reset", "quit", "gripper"
 COMMANDS = (SAVE, DISCARD, RESET, QUIT, GRIPPER)
 
-# Motions are screen directions; each task's mapping says which world axis they move along
+# Motions are screen directions; each robot kind's mapping says which world axis they move along
 # (push tasks: the view looks down the table with +x right and +y up the screen).
 UP, DOWN, LEFT, RIGHT = "up", "down", "left", "right"
 RAISE, LOWER, YAW_PLUS, YAW_MINUS = "raise", "lower", "yaw+", "yaw-"
 MOTIONS = (UP, DOWN, LEFT, RIGHT, RAISE, LOWER, YAW_PLUS, YAW_MINUS)
 
-# World direction of each screen direction, per kind of scene.
+# World direction of each screen direction, per robot kind.
 PLANAR_AXES = {UP: "+y", DOWN: "-y", LEFT: "-x", RIGHT: "+x"}
 ARM_AXES = {UP: "-x", DOWN: "+x", LEFT: "-y", RIGHT: "+y"}  # the view faces the arm (looks along -x)
 
@@ -63,38 +68,46 @@ GAMEPAD_YAW = (6, 7)  # left trigger: yaw -, right trigger: yaw + (arm only)
 GAMEPAD_AXES = {"x": 0, "y": 1, "z": 3}  # left stick x, left stick y (down is +), right stick y (arm)
 
 
-def is_arm(task: str) -> bool:
-    return task == "grasp-return"
+def axes(robot: str) -> dict[str, str]:
+    return ARM_AXES if robot == ARM else PLANAR_AXES
 
 
-def axes(task: str) -> dict[str, str]:
-    return ARM_AXES if is_arm(task) else PLANAR_AXES
-
-
-def key_bindings(task: str) -> tuple[KeyBinding, ...]:
-    world = axes(task)
+def key_bindings(robot: str) -> tuple[KeyBinding, ...]:
+    world = axes(robot)
     moves = tuple(
         KeyBinding(motion, code, f"Move {world[motion]}  [{code.removeprefix('Key')}]") for motion, code in _MOVE_KEYS
     )
-    return moves + (_ARM_EXTRA if is_arm(task) else ()) + _EPISODE
+    return moves + (_ARM_EXTRA if robot == ARM else ()) + _EPISODE
 
 
-def help_text(task: str | None = None) -> str:
-    """The bindings as plain text (for `--help`, stdout and the README)."""
-    tasks = [task] if task else ["push-t", "push-return", "grasp-return"]
+# What differs per robot kind, for the help text: its name, the keyboard lines, the gamepad line.
+_KIND_HELP = {
+    PUSHER: ("planar pusher", ["right = +x, up = +y (the view looks down the table)"], None),
+    ARM: ("arm", ["the view faces the arm: up = -x (toward its base), right = +y;",
+                  "E raise, Q lower, Z yaw +, X yaw - (3 degrees a press), Space gripper open/close"],
+          "right stick up/down, LT/RT yaw, A gripper open/close"),
+}
+
+
+def _kind(robot: str) -> str:
+    tasks = ", ".join(TASKS.names(where=lambda task: task.robot == robot)) or "no task registered"
+    return f"{_KIND_HELP[robot][0]} ({tasks})"
+
+
+def help_text(robot: str | None = None) -> str:
+    """The bindings as plain text (for `--help`, stdout and the README): of one robot kind, or of every kind."""
+    robots = [robot] if robot else list(_KIND_HELP)
     lines = ["keyboard (in the Meshcat browser tab; a held key repeats, each key event is one 5 mm nudge):",
-             "  ArrowUp/W up   ArrowDown/S down   ArrowLeft/A left   ArrowRight/D right   (screen directions)",
-             "  push-t, push-return: right = +x, up = +y (the view looks down the table)"]
-    if any(is_arm(t) for t in tasks):
-        lines += ["  grasp-return: the view faces the arm: up = -x (toward its base), right = +y;",
-                  "  E raise, Q lower, Z yaw +, X yaw - (3 degrees a press), Space gripper open/close"]
+             "  ArrowUp/W up   ArrowDown/S down   ArrowLeft/A left   ArrowRight/D right   (screen directions)"]
+    for kind in robots:
+        first, *more = _KIND_HELP[kind][1]
+        lines += [f"  {_kind(kind)}: {first}", *(f"    {line}" for line in more)]
     lines += [
-        "  Enter save episode (then mirror it, push-return)   Backspace discard (retry same seed)",
+        "  Enter save episode (then mirror it, for a task with a mirror)   Backspace discard (retry same seed)",
         "  R discard and reset to a new seed   Esc quit (an unsaved episode is discarded)",
         "gamepad (press a button in the tab once so the browser exposes it; may be plugged in any time):",
         "  left stick moves (dead zone 0.15)   Start save   Back discard   Y new seed",
     ]
-    if any(is_arm(t) for t in tasks):
-        lines.append("  grasp-return only: right stick up/down, LT/RT yaw, A gripper open/close")
+    lines += [f"  {_kind(kind)} also: {_KIND_HELP[kind][2]}" for kind in robots if _KIND_HELP[kind][2]]
     lines.append("recording starts with the first move; the episode stops at the task's end or time limit")
     return "\n".join(lines)

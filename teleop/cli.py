@@ -1,4 +1,9 @@
-"""`lcdp teleop TASK --out PATH`: collect demonstrations by keyboard or gamepad in Meshcat."""
+"""`lcdp teleop TASK --out PATH`: collect demonstrations by keyboard or gamepad in Meshcat.
+
+Everything task-specific comes from the task's `TaskDef`: the Meshcat view and status light
+(`teleop_view`), the bindings and mapping of its robot kind (`robot`), the spawn modes and the
+mirror (`mirror_for`). Any registered task can be teleoperated, a plugin's included.
+"""
 
 from __future__ import annotations
 
@@ -6,66 +11,73 @@ import argparse
 import json
 import sys
 
+import lcdp.envs
 from lcdp.teleop.bindings import help_text
-
-TASKS = ("push-t", "push-return", "grasp-return")
-
-# Where the Meshcat view looks from, per task (the key directions are screen directions from here).
-VIEWS = {
-    "push-t": ((0.0, -0.32, 0.62), (0.0, 0.0, 0.0)),
-    "push-return": ((0.0, -0.32, 0.62), (0.0, 0.0, 0.0)),
-    "grasp-return": ((1.30, 0.0, 0.85), (0.45, 0.0, 0.05)),
-}
-STATUS_LIGHT = {"push-t": (0.40, 0.28, 0.03), "push-return": (0.40, 0.28, 0.03), "grasp-return": (0.75, 0.38, 0.03)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    mirrored = ", ".join(lcdp.envs.TASKS.names(where=lambda task: task.mirror is not None)) or "none"
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.description = (
         "Collect demonstrations by keyboard or gamepad in Meshcat. Open the printed `Meshcat: URL` in a "
-        "browser, move to start recording, Enter to save. push-return demos are mirrored into the other "
-        "mode after each save and the mirror is kept if it succeeds (push-T is not mirror-symmetric)."
+        "browser, move to start recording, Enter to save. Demos of a task with a mirror "
+        f"({mirrored}) are mirrored into the other mode after each save and the mirror is kept if it succeeds."
     )
     parser.epilog = help_text()
-    parser.add_argument("task", choices=TASKS, help="the task to demonstrate")
+    parser.add_argument("task", choices=lcdp.envs.TASKS.names(), help="the task to demonstrate")
     parser.add_argument("--out", default=None, help="dataset path (default: data/TASK-teleop.zarr); an existing "
                         "dataset of the same task is appended to")
-    parser.add_argument("--mode", default=None, help="spawn mode (push-return, grasp-return: left or right); "
-                        "default: drawn from each episode's seed")
+    parser.add_argument("--mode", default=None, help="spawn mode, one of the task's modes (the memory tasks: left "
+                        "or right); default: drawn from each episode's seed")
     parser.add_argument("--seed", type=int, default=None,
                         help="first episode seed (default: one past the largest seed in the dataset)")
     parser.add_argument("--port", type=int, default=None, help="Meshcat port (default: first free from 7000; 0: any)")
     parser.add_argument("--host", default="localhost",
                         help="interface Meshcat listens on (default: localhost; '*' for all interfaces)")
-    parser.add_argument("--no-mirror", action="store_true", help="do not mirror saved push-return demos")
+    parser.add_argument("--no-mirror", action="store_true", help="do not mirror saved demos")
+
+
+def open_session(task, meshcat, writer, *, seed: int, mode: str | None = None, mirror: bool = True,
+                 cameras: bool = True, source=None, log=print):
+    """A `TeleopSession` of `task` (a TaskDef) in `meshcat`: the task's scene shown from its teleop view
+    with its status light, the key/gamepad bindings (`source` defaults to Meshcat's keys and gamepad)
+    and mapping of its robot kind, and its mirror (unless `mirror` is False or the task has none)."""
+    from lcdp.teleop.inputs import MeshcatInput
+    from lcdp.teleop.mapping import mapping_for
+    from lcdp.teleop.mirroring import Mirrorer, why_not_mirrored
+    from lcdp.teleop.session import TeleopSession
+    from lcdp.teleop.status import MeshcatStatus
+
+    env = task.make_env(cameras=cameras, meshcat=meshcat)
+    view = task.teleop_view
+    meshcat.SetCameraPose(list(view.eye), list(view.target))
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
+    reflection = task.mirror_for(env.scene) if mirror else None
+    mirrorer = Mirrorer(task, reflection) if reflection is not None else None
+    reason = "" if mirrorer else (why_not_mirrored(task) if mirror else "--no-mirror")
+    source = MeshcatInput(meshcat, task.robot) if source is None else source
+    return TeleopSession(env, writer, source, mapping_for(task.robot, env.scene),
+                         seed=seed, mode=mode, mirrorer=mirrorer, no_mirror_reason=reason,
+                         status=MeshcatStatus(meshcat, view.status_light), log=log)
 
 
 def run(args: argparse.Namespace) -> int:
-    import lcdp.envs
+    task = lcdp.envs.get_task(args.task)
 
     def log(line: str) -> None:
         print(line, flush=True)
 
-    if args.task not in lcdp.envs.TASKS:
-        raise ValueError(f"task {args.task!r} is not available in this checkout yet (its scene is not registered; "
-                         f"registered tasks: {', '.join(lcdp.envs.TASKS)})")
-    spec = lcdp.envs.task_spec(args.task)
-    if args.mode is not None and args.mode not in spec.modes:
-        raise ValueError(f"--mode {args.mode!r}: {args.task} has modes {', '.join(spec.modes)}")
+    if args.mode is not None and args.mode not in task.modes:
+        raise ValueError(f"--mode {args.mode!r}: {task.name} has modes {', '.join(task.modes)}")
 
     from pydrake.geometry import Meshcat, MeshcatParams
 
     from lcdp.datagen.dataset import DatasetWriter
-    from lcdp.teleop.inputs import MeshcatInput
-    from lcdp.teleop.mapping import mapping_for
-    from lcdp.teleop.mirroring import Mirrorer, mirror_functions, why_not_mirrored
-    from lcdp.teleop.session import TeleopSession, next_free_seed
-    from lcdp.teleop.status import MeshcatStatus
+    from lcdp.teleop.session import next_free_seed
 
-    out = args.out or f"data/{args.task}-teleop.zarr"
-    meta = spec.to_meta()
-    meta["images"] = True
-    writer = DatasetWriter(out, meta)
+    out = args.out or f"data/{task.name}-teleop.zarr"
+    writer = DatasetWriter(out, {**task.spec.to_meta(), "images": True})
     seed = next_free_seed(out, args.seed)
 
     params = MeshcatParams()
@@ -76,22 +88,11 @@ def run(args: argparse.Namespace) -> int:
         meshcat = Meshcat(params)
     except RuntimeError as err:
         raise ValueError(f"cannot start Meshcat on {args.host}:{args.port}: {err}") from None
-    env = lcdp.envs.make(args.task, cameras=True, meshcat=meshcat)
-    meshcat.SetCameraPose(*[list(v) for v in VIEWS[args.task]])
-    meshcat.SetProperty("/Grid", "visible", False)
-    meshcat.SetProperty("/Axes", "visible", False)
-    functions = None if args.no_mirror else mirror_functions(args.task, env.scene)
-    mirrorer = Mirrorer(args.task, functions) if functions is not None else None
-    reason = "--no-mirror" if args.no_mirror else ("" if functions else why_not_mirrored(args.task))
-
-    source = MeshcatInput(meshcat, args.task)
-    status = MeshcatStatus(meshcat, STATUS_LIGHT[args.task])
+    session = open_session(task, meshcat, writer, seed=seed, mode=args.mode, mirror=not args.no_mirror, log=log)
     log(f"Meshcat: {meshcat.web_url()}")
-    log(f"teleop {args.task}: writing to {out} ({writer.n_episodes} episodes there); "
-        f"mirroring: {'on' if mirrorer else 'off - ' + reason}")
-    log(help_text(args.task))
-    session = TeleopSession(args.task, env, writer, source, mapping_for(args.task, env.scene), seed=seed,
-                            mode=args.mode, mirrorer=mirrorer, no_mirror_reason=reason, status=status, log=log)
+    log(f"teleop {task.name}: writing to {out} ({writer.n_episodes} episodes there); "
+        f"mirroring: {'on' if session.mirrorer else 'off - ' + session.no_mirror_reason}")
+    log(help_text(task.robot))
     try:
         session.run()
     finally:

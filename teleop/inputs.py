@@ -16,6 +16,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from lcdp.envs import ARM
 from lcdp.teleop import bindings as B
 
 DEAD_ZONE = 0.15
@@ -63,7 +64,8 @@ def gamepad_motion(axes, button_values, arm: bool) -> dict[str, float]:
 
 
 class MeshcatInput:
-    """Keyboard (through Meshcat buttons) and gamepad (through Meshcat's gamepad messages).
+    """Keyboard (through Meshcat buttons) and gamepad (through Meshcat's gamepad messages), with the
+    bindings of one robot kind (`TaskDef.robot`).
 
     Clicks are counted from the previous poll, so keys only matter once a page is connected and
     has received the buttons (a browser that is not connected has no buttons to click). When the
@@ -71,10 +73,10 @@ class MeshcatInput:
     closed tab never sends "released"), so it is ignored until a new, different state arrives.
     """
 
-    def __init__(self, meshcat, task: str):
+    def __init__(self, meshcat, robot: str):
         self.meshcat = meshcat
-        self.arm = B.is_arm(task)
-        self.bindings = B.key_bindings(task)
+        self.arm = robot == ARM
+        self.bindings = B.key_bindings(robot)
         for b in self.bindings:
             meshcat.AddButton(b.label, b.keycode)
         self._clicks = {b.label: 0 for b in self.bindings}

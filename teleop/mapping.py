@@ -1,9 +1,9 @@
-"""Per-task mapping from operator input to the task's action (the commanded target).
+"""Per-robot-kind mapping from operator input to the task's action (the commanded target).
 
 The target persists between steps: each key event nudges it by a fixed step, the gamepad moves it
-at a speed proportional to the stick. `PlanarMapping` (push-t, push-return): a 2-D xy target,
+at a speed proportional to the stick. `PlanarMapping` (`lcdp.envs.PUSHER` tasks): a 2-D xy target,
 kept in the workspace and at most `max_lead` from the pusher so the pusher stops soon after the
-keys are released. `ArmMapping` (grasp-return): a 13-D end-effector target, xyz + row-major
+keys are released. `ArmMapping` (`lcdp.envs.ARM` tasks): a 13-D end-effector target, xyz + row-major
 rotation + gripper width; horizontal moves, up/down, yaw about the world z axis and a gripper
 open/close toggle.
 """
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lcdp.envs import ARM
 from lcdp.teleop import bindings as B
 from lcdp.teleop.inputs import InputFrame
 
@@ -121,5 +122,6 @@ class ArmMapping:
         return np.asarray(target[:3], dtype=float)
 
 
-def mapping_for(task: str, scene):
-    return ArmMapping.for_scene(scene) if B.is_arm(task) else PlanarMapping.for_scene(scene)
+def mapping_for(robot: str, scene):
+    """The mapping for a task's robot kind (`TaskDef.robot`), sized from its scene."""
+    return ArmMapping.for_scene(scene) if robot == ARM else PlanarMapping.for_scene(scene)

@@ -1,9 +1,9 @@
 """Mirroring a saved demo into the other mode: replay its mirrored actions from the mirrored initial state.
 
-push-and-return is symmetric about x = 0 (`lcdp.envs.mirror`), so a demo from the left spawn marker
-reflects into one from the right. push-T is not: its goal is a T at 45 degrees, so a reflected T
-would face the wrong way; push-T demos are never mirrored. grasp-and-return is symmetric about
-y = 0; its scene mirrors when it provides `mirror_initial_condition(ic)` and `mirror_action(actions)`.
+A task is mirrored when its TaskDef gives a `Mirror` (`TaskDef.mirror_for(scene)`, see
+`lcdp.envs.mirror`): push-and-return reflects across x = 0, so a demo from the left spawn marker
+becomes one from the right. A task without one (push-T, whose goal T at 45 degrees would face the
+wrong way reflected) keeps its demos as they are.
 
 The replay runs in its own `Env` with cameras (no Meshcat), so observations are re-rendered, and it
 runs until the task monitor says the episode is over or the original's number of steps is used.
@@ -11,8 +11,6 @@ The mirrored demo is kept only if the monitor scores it a task success.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -32,48 +30,28 @@ class _Replay:
         return a
 
 
-@dataclass
-class MirrorFunctions:
-    initial_condition: object  # ic -> mirrored ic
-    action: object  # (T x A) actions -> mirrored actions
-
-
-def mirror_functions(task: str, scene) -> MirrorFunctions | None:
-    """How to mirror demos of `task`, or None when the task is not mirror-symmetric (push-T)."""
-    import lcdp.envs
-
-    mirror = lcdp.envs.get_task(task).mirror_for(scene)
-    if mirror is not None:
-        return MirrorFunctions(mirror.initial_condition, mirror.action)
-    if hasattr(scene, "mirror_initial_condition") and hasattr(scene, "mirror_action"):
-        return MirrorFunctions(scene.mirror_initial_condition, scene.mirror_action)
-    return None
-
-
-def why_not_mirrored(task: str) -> str:
-    if task == "push-t":
-        return "push-T is not mirror-symmetric (its goal T is at 45 degrees): demos are not mirrored"
-    return f"{task}: its scene provides no mirroring functions: demos are not mirrored"
+def why_not_mirrored(task) -> str:
+    """The operator's one line on why demos of `task` (a TaskDef without a mirror) are not mirrored."""
+    return f"{task.name} has no mirror (its TaskDef is not mirror-symmetric): demos are not mirrored"
 
 
 class Mirrorer:
-    """Replays mirrored demos in a private camera-equipped Env (built on first use)."""
+    """Replays mirrored demos of `task` (a TaskDef) through its `mirror` in a private camera-equipped Env
+    (built on first use)."""
 
-    def __init__(self, task: str, functions: MirrorFunctions, env=None):
+    def __init__(self, task, mirror, env=None):
         self.task = task
-        self.functions = functions
+        self.reflect = mirror
         self._env = env
 
     @property
     def env(self):
         if self._env is None:
-            import lcdp.envs
-
-            self._env = lcdp.envs.make(self.task, cameras=True)
+            self._env = self.task.make_env(cameras=True)
         return self._env
 
     def mirror(self, initial_condition, actions: np.ndarray, seed: int) -> Episode:
-        ic = self.functions.initial_condition(initial_condition)
-        mirrored_actions = np.asarray(self.functions.action(np.asarray(actions)), dtype=np.float32)
+        ic = self.reflect.initial_condition(initial_condition)
+        mirrored_actions = np.asarray(self.reflect.action(np.asarray(actions)), dtype=np.float32)
         return run_episode(self.env, _Replay(mirrored_actions), seed=seed, initial_condition=ic,
                            max_steps=len(mirrored_actions))

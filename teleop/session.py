@@ -12,8 +12,9 @@ One `tick()` is one policy step:
 scene runs in real time while the computer keeps up (a step is ~25 ms of 100 ms for the pushing
 scenes on one core); a late step is counted and the schedule restarts from it (no catch-up burst).
 
-Frames pair the observation o_t with the action a_t chosen after seeing it, as `run_episode` does.
-An episode lives in memory until saved; `DatasetWriter.add_episode` writes it whole, so killing
+Frames pair the observation o_t with the action a_t chosen after seeing it (rollout's
+`FrameRecorder`, as in `run_episode`), and a saved episode keeps rollout's `episode_record` of the
+last step's info (the monitor's one outcome). An episode lives in memory until saved; `DatasetWriter.add_episode` writes it whole, so killing
 the process loses at most the episode in progress (and a mirror being replayed).
 """
 
@@ -24,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lcdp.datagen.dataset import IMAGE_KEYS, LOWDIM_KEYS, Dataset, DatasetWriter
+from lcdp.datagen.dataset import Dataset, DatasetWriter
+from lcdp.datagen.rollout import FrameRecorder, dataset_keys, episode_record
 from lcdp.teleop import bindings as B
 from lcdp.teleop.status import NullStatus
 
@@ -68,10 +70,8 @@ def _phase(monitor) -> str:
 
 
 class TeleopSession:
-    def __init__(self, task: str, env, writer: DatasetWriter, source, mapping, *, seed: int = 0,
-                 mode: str | None = None, mirrorer=None, no_mirror_reason: str = "", status=None, log=print,
-                 clock=None):
-        self.task = task
+    def __init__(self, env, writer: DatasetWriter, source, mapping, *, seed: int = 0, mode: str | None = None,
+                 mirrorer=None, no_mirror_reason: str = "", status=None, log=print, clock=None):
         self.env = env
         self.writer = writer
         self.source = source
@@ -104,7 +104,7 @@ class TeleopSession:
         self.obs, self.info = self.env.reset(seed=seed, mode=self.mode)
         self.ic = self.env.initial_condition
         self.target = np.asarray(self.env.scene.initial_action(self.ic), dtype=float)
-        self.frames: dict[str, list] = {k: [] for k in (*IMAGE_KEYS, *LOWDIM_KEYS) if k in self.obs or k == "action"}
+        self.recorder = FrameRecorder()
         self.state = "ready"
         self._input_stats = {"key_events": 0, "gamepad_steps": 0}
         self._observe()
@@ -116,21 +116,14 @@ class TeleopSession:
 
     @property
     def n_frames(self) -> int:
-        return len(self.frames["action"])
-
-    def _outcome(self) -> dict:
-        info = self.info
-        return {"task_success": bool(info["task_success"]),
-                "manipulation_completion": bool(info.get("manipulation_completion", info["task_success"])),
-                "events": info["events"], "failure_reason": info["failure_reason"],
-                "clipped_actions": info["clipped_actions"], "duration": info["t"]}
+        return len(self.recorder)
 
     def save(self) -> None:
         if self.n_frames == 0:
             self.log("save: nothing recorded yet (move first); nothing written")
             return
-        frames = {k: np.stack(v) for k, v in self.frames.items()}
-        outcome = self._outcome()
+        frames = self.recorder.frames()
+        outcome = episode_record(self.info)
         info = {"initial_condition": self.ic.to_dict(), **outcome, "input": dict(self._input_stats),
                 "timing": self.timing.summary(), "over": self.state == "over"}
         index = self.writer.add_episode(
@@ -167,7 +160,7 @@ class TeleopSession:
                      f"[replayed in {took:.1f} s]")
             return
         m = self.writer.add_episode(
-            {k: v for k, v in episode.frames.items() if k in (*IMAGE_KEYS, *LOWDIM_KEYS)},
+            dataset_keys(episode),
             mode=episode.mode, seed=self.seed, source="mirror", task_success=True,
             manipulation_completion=episode.outcome["manipulation_completion"], mirror_of=index,
             info={"initial_condition": episode.initial_condition, **episode.outcome, "mirror_of": index},
@@ -219,8 +212,7 @@ class TeleopSession:
         if self.state == "recording":
             started = self.clock.now()
             action = np.asarray(self.target, dtype=np.float32)
-            for k in self.frames:
-                self.frames[k].append(action if k == "action" else self.obs[k])
+            self.recorder.add(self.obs, action)
             self.obs, self.info = self.env.step(action)
             self._observe()
             self.timing.step_s.append(self.clock.now() - started)

@@ -1,5 +1,7 @@
 """The teleop loop without a browser: input sources, mappings, the session's episode handling."""
 
+import dataclasses
+import json
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -9,11 +11,15 @@ import pytest
 
 import lcdp.envs as envs
 from lcdp.datagen.dataset import Dataset, DatasetWriter
+from lcdp.datagen.rollout import episode_record
 from lcdp.teleop import bindings as B
+from lcdp.teleop.cli import open_session
 from lcdp.teleop.inputs import InputFrame, MeshcatInput, ScriptedInput, dead_zone, gamepad_motion
 from lcdp.teleop.mapping import ArmMapping, PlanarMapping
-from lcdp.teleop.mirroring import Mirrorer, mirror_functions
+from lcdp.teleop.mirroring import Mirrorer
 from lcdp.teleop.session import FastClock, TeleopSession
+
+PUSH_RETURN = envs.TASKS["push-return"]
 
 
 @pytest.fixture(scope="module")
@@ -21,12 +27,25 @@ def env():
     return envs.make("push-return", cameras=False)
 
 
+@pytest.fixture
+def meshcat():
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    params = MeshcatParams()
+    params.port = 0  # any free port
+    return Meshcat(params)
+
+
 def session(env, tmp_path, frames, **kw):
     writer = DatasetWriter(tmp_path / "d.zarr", env.spec.to_meta())
     lines = []
-    s = TeleopSession("push-return", env, writer, ScriptedInput(frames), PlanarMapping.for_scene(env.scene),
+    s = TeleopSession(env, writer, ScriptedInput(frames), PlanarMapping.for_scene(env.scene),
                       seed=kw.pop("seed", 5), mode=kw.pop("mode", "left"), log=lines.append, clock=FastClock(), **kw)
     return s, lines
+
+
+def as_json(record: dict) -> dict:
+    return json.loads(json.dumps(record))
 
 
 def nudge(motion, n=1, **kw):
@@ -82,9 +101,11 @@ def test_arm_mapping_moves_raises_yaws_and_toggles_the_gripper():
 # ---- the session ---------------------------------------------------------------------------------
 def test_keys_record_an_episode_that_moves_the_pusher_and_save_writes_it(env, tmp_path):
     s, lines = session(env, tmp_path, [InputFrame()] * 3 + [nudge(B.RIGHT, 2)] * 10 + [InputFrame()] * 5
-                       + [cmd(B.SAVE)], mirrorer=Mirrorer("push-return", mirror_functions("push-return", None)))
-    for _ in range(19):
+                       + [cmd(B.SAVE)], mirrorer=Mirrorer(PUSH_RETURN, PUSH_RETURN.mirror_for(env.scene)))
+    for _ in range(18):
         s.tick()
+    record = episode_record(s.info)  # the outcome of the last recorded step
+    s.tick()  # Enter
     ds = Dataset(tmp_path / "d.zarr")
     assert ds.n_episodes == 1 and ds.sources() == ["teleop"] and ds.modes() == ["left"]
     ep = ds.episode(0)
@@ -93,6 +114,9 @@ def test_keys_record_an_episode_that_moves_the_pusher_and_save_writes_it(env, tm
     np.testing.assert_allclose(ep["action"][9], [0.1, -0.17], atol=1e-6)  # 20 nudges of 5 mm from (0, -0.17)
     meta = ds.episode_meta(0)
     assert meta.seed == 5 and meta.info["input"]["key_events"] == 20 and not meta.task_success
+    assert {k: meta.info[k] for k in record} == as_json(record)  # rollout's one outcome, nothing of its own
+    assert (meta.task_success, meta.manipulation_completion) == (record["task_success"],
+                                                                 record["manipulation_completion"])
     assert any(line.startswith("saved: episode 0") for line in lines)
     assert any("not a task success, so it is not mirrored" in line for line in lines)
     assert s.seed == 6 and s.state == "ready"  # the next episode waits for a move
@@ -142,13 +166,13 @@ class FakeMeshcat:
         return "http://localhost:1"
 
     def press(self, keycode, n=1):
-        label = next(b.label for b in B.key_bindings("push-return") if b.keycode == keycode)
+        label = next(b.label for b in B.key_bindings(envs.PUSHER) if b.keycode == keycode)
         self.clicks[label] += n
 
 
 def test_meshcat_input_counts_clicks_since_the_last_poll_and_reports_tabs():
     mc = FakeMeshcat()
-    src = MeshcatInput(mc, "push-return")
+    src = MeshcatInput(mc, envs.PUSHER)
     f = src.poll()
     assert f.connections == 0 and not f.moved() and f.messages == []
     mc.connections = 1
@@ -169,7 +193,7 @@ def test_meshcat_input_counts_clicks_since_the_last_poll_and_reports_tabs():
 def test_gamepad_appearing_mid_session_moves_and_a_stale_one_is_ignored():
     mc = FakeMeshcat()
     mc.connections = 1
-    src = MeshcatInput(mc, "push-return")
+    src = MeshcatInput(mc, envs.PUSHER)
     assert not src.poll().gamepad  # keyboard only
     mc.pad = SimpleNamespace(index=0, axes=[0.8, 0.0, 0.0, 0.0], button_values=[0.0] * 17)
     f = src.poll()
@@ -190,52 +214,62 @@ def test_gamepad_appearing_mid_session_moves_and_a_stale_one_is_ignored():
     assert f.gamepad and f.analog == {} and "gamepad: connected (left stick moves)" in f.messages
 
 
-# ---- the command line ----------------------------------------------------------------------------
-def test_help_lists_the_bindings_and_an_unregistered_task_fails_clearly(tmp_path):
+# ---- the command line and the registry ---------------------------------------------------------
+def test_help_lists_the_bindings_per_robot_kind_with_the_registered_tasks():
     out = subprocess.run([sys.executable, "-m", "lcdp.cli", "teleop", "--help"], capture_output=True, text=True,
                          timeout=60).stdout
     for text in ("ArrowUp/W", "Enter save", "Backspace discard", "R discard and reset", "Esc quit", "left stick"):
         assert text in out
-    if "grasp-return" in envs.TASKS:
-        pytest.skip("grasp-return is registered")
-    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", "teleop", "grasp-return", "--out",
-                           str(tmp_path / "g.zarr")], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "grasp-return" in proc.stderr and "not registered" in proc.stderr
-    assert not (tmp_path / "g.zarr").exists()
+    pushers = ", ".join(envs.TASKS.names(where=lambda t: t.robot == envs.PUSHER))
+    arms = ", ".join(envs.TASKS.names(where=lambda t: t.robot == envs.ARM))
+    assert f"planar pusher ({pushers}): right = +x" in out
+    assert f"arm ({arms}): the view faces the arm" in out and f"arm ({arms}) also: right stick" in out
 
 
-def test_push_t_demo_records_and_says_it_is_not_mirrored(tmp_path):
-    from lcdp.teleop.mirroring import why_not_mirrored
+def test_an_unknown_task_is_refused_listing_the_registered_ones(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", "teleop", "push-sideways", "--out",
+                           str(tmp_path / "x.zarr")], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "push-sideways" in proc.stderr
+    assert all(name in proc.stderr for name in envs.TASKS), proc.stderr
+    assert not (tmp_path / "x.zarr").exists()
 
-    env = envs.make("push-t", cameras=False)
-    writer = DatasetWriter(tmp_path / "t.zarr", env.spec.to_meta())
+
+def test_push_t_demo_records_its_outcome_and_says_it_is_not_mirrored(meshcat, tmp_path):
+    task = envs.TASKS["push-t"]
+    writer = DatasetWriter(tmp_path / "t.zarr", task.spec.to_meta())
     lines = []
-    s = TeleopSession("push-t", env, writer, ScriptedInput([nudge(B.DOWN, 2)] * 5 + [cmd(B.SAVE)]),
-                      PlanarMapping.for_scene(env.scene), seed=0, no_mirror_reason=why_not_mirrored("push-t"),
-                      log=lines.append, clock=FastClock())
-    for _ in range(6):
+    s = open_session(task, meshcat, writer, seed=0, cameras=False, log=lines.append,
+                     source=ScriptedInput([nudge(B.DOWN, 2)] * 5 + [cmd(B.SAVE)]))
+    assert s.mirrorer is None and isinstance(s.mapping, PlanarMapping)
+    for _ in range(5):
         s.tick()
+    record = episode_record(s.info)
+    s.tick()
     ds = Dataset(tmp_path / "t.zarr")
     assert ds.n_episodes == 1 and ds.episode(0)["proprio"].shape == (5, 3)
     action = ds.episode(0)["action"]
     assert action[-1, 1] < action[0, 1] - 0.02 and action[-1, 0] == pytest.approx(action[0, 0])  # down = -y
-    assert any("push-T is not mirror-symmetric" in line for line in lines)
+    meta = ds.episode_meta(0)
+    assert "coverage" in record and {k: meta.info[k] for k in record} == as_json(record)
+    assert "mirror: none (push-t has no mirror (its TaskDef is not mirror-symmetric): demos are not mirrored)" in lines
 
 
-def test_arm_keys_drive_grasp_return_when_its_scene_is_registered(tmp_path):
-    if "grasp-return" not in envs.TASKS:
-        pytest.skip("grasp-return is not registered in this checkout")
-    from lcdp.teleop.mapping import mapping_for
-
-    env = envs.make("grasp-return", cameras=False)
-    writer = DatasetWriter(tmp_path / "g.zarr", env.spec.to_meta())
+def test_arm_bindings_and_mapping_drive_an_arm_task_registered_under_another_name(meshcat, tmp_path):
+    task = dataclasses.replace(envs.TASKS["grasp-return"], name="lift-and-carry")  # a plugin's arm task
+    writer = DatasetWriter(tmp_path / "g.zarr", task.spec.to_meta())
+    operator = open_session(task, meshcat, writer, seed=0, mode="left", cameras=False, log=lambda line: None)
+    assert isinstance(operator.mapping, ArmMapping) and operator.mirrorer is None
+    for binding in B.key_bindings(envs.ARM):  # the arm's keys are the Meshcat buttons
+        assert meshcat.GetButtonClicks(binding.label) == 0
     plan = ([nudge(B.UP, 2)] * 10 + [nudge(B.LOWER, 2)] * 10 + [nudge(B.YAW_PLUS, 2)] * 5 + [cmd(B.GRIPPER)]
             + [InputFrame()] * 10 + [cmd(B.SAVE)])
-    s = TeleopSession("grasp-return", env, writer, ScriptedInput(plan), mapping_for("grasp-return", env.scene),
-                      seed=0, mode="left", log=lambda line: None, clock=FastClock())
+    s = TeleopSession(operator.env, writer, ScriptedInput(plan), operator.mapping, seed=0, mode="left",
+                      log=lambda line: None, clock=FastClock())
     for _ in plan:
         s.tick()
-    p = Dataset(tmp_path / "g.zarr").episode(0)["proprio"]
+    ds = Dataset(tmp_path / "g.zarr")
+    assert ds.attrs["task"] == "lift-and-carry"
+    p = ds.episode(0)["proprio"]
     assert p[-1, 0] - p[0, 0] == pytest.approx(-0.10, abs=0.01)  # up = -x (toward the base): 20 nudges of 5 mm
     assert p[-1, 2] - p[0, 2] == pytest.approx(-0.10, abs=0.01)  # Q lowers
     R = p[-1, 3:12].reshape(3, 3) @ p[0, 3:12].reshape(3, 3).T

@@ -22,7 +22,7 @@ from lcdp.envs.mirror import mirror_action, mirror_proprio, mirror_state
 from lcdp.teleop import bindings as B
 from lcdp.teleop.inputs import InputFrame, ScriptedInput
 from lcdp.teleop.mapping import PlanarMapping
-from lcdp.teleop.mirroring import Mirrorer, mirror_functions
+from lcdp.teleop.mirroring import Mirrorer
 from lcdp.teleop.session import FastClock, TeleopSession
 
 POSITION_TOL = 1e-3  # m
@@ -45,9 +45,9 @@ def test_saved_successful_demo_is_mirrored_reflected_and_kept(tmp_path):
 
     writer = DatasetWriter(tmp_path / "d.zarr", {**env.spec.to_meta(), "images": True})
     lines = []
-    session = TeleopSession("push-return", env, writer, ScriptedInput(fn=expert_input),
-                            PlanarMapping.for_scene(env.scene), seed=7, mode="left",
-                            mirrorer=Mirrorer("push-return", mirror_functions("push-return", env.scene)),
+    task = envs.TASKS["push-return"]
+    session = TeleopSession(env, writer, ScriptedInput(fn=expert_input), PlanarMapping.for_scene(env.scene), seed=7,
+                            mode="left", mirrorer=Mirrorer(task, task.mirror_for(env.scene)),
                             log=lines.append, clock=FastClock())
     for _ in range(600):
         session.tick()
@@ -73,7 +73,3 @@ def test_saved_successful_demo_is_mirrored_reflected_and_kept(tmp_path):
     assert any(line.startswith("mirror: episode 0 mirrored into mode right succeeded; kept as episode 1")
                for line in lines)
 
-
-def test_push_t_is_not_mirrored():
-    scene = envs.make_scene("push-t", cameras=False)
-    assert mirror_functions("push-t", scene) is None
