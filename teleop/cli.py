@@ -88,8 +88,8 @@ def run(args: argparse.Namespace) -> int:
         meshcat = Meshcat(params)
     except RuntimeError as err:
         raise ValueError(f"cannot start Meshcat on {args.host}:{args.port}: {err}") from None
+    log(f"Meshcat: {meshcat.web_url()}")  # the page may open while the scene loads: it fills in live
     session = open_session(task, meshcat, writer, seed=seed, mode=args.mode, mirror=not args.no_mirror, log=log)
-    log(f"Meshcat: {meshcat.web_url()}")
     log(f"teleop {task.name}: writing to {out} ({writer.n_episodes} episodes there); "
         f"mirroring: {'on' if session.mirrorer else 'off - ' + session.no_mirror_reason}")
     log(help_text(task.robot))

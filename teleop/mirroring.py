@@ -32,7 +32,7 @@ class _Replay:
 
 def why_not_mirrored(task) -> str:
     """The operator's one line on why demos of `task` (a TaskDef without a mirror) are not mirrored."""
-    return f"{task.name} has no mirror (its TaskDef is not mirror-symmetric): demos are not mirrored"
+    return f"{task.name} has no mirror (its TaskDef's mirror is None): demos are not mirrored"
 
 
 class Mirrorer:

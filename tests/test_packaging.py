@@ -19,8 +19,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 NOT_SHIPPED = {"tests", "examples", "build", "dist"}
 DATA_CONFIG_DIRS = ("policy", "eval")  # YAML configs anywhere below these ship too
-COPY_IGNORE = shutil.ignore_patterns(".git", "build", "dist", "*.egg-info", "__pycache__", "*.pyc", "data", "runs",
-                                     "*.zarr", ".whl", ".gl", ".pytest_cache", ".benchmarks")
+_NEVER_COPIED = shutil.ignore_patterns(".git", "*.egg-info", "__pycache__", "*.pyc", "*.zarr", ".pytest_cache")
+_ROOT_OUTPUTS = {"build", "dist", "data", "runs", ".whl", ".gl", ".benchmarks"}  # outputs of commands run in the root
+
+
+def copy_ignore(folder: str, names: list[str]) -> set[str]:
+    ignored = _NEVER_COPIED(folder, names)
+    return ignored | (_ROOT_OUTPUTS & set(names)) if Path(folder) == ROOT else ignored
 
 
 def package_folders(root: Path):
@@ -50,7 +55,7 @@ def expected_files(root: Path) -> set[str]:
 def wheel(tmp_path_factory) -> Path:
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src"  # a copy, so the build writes no build/ or egg-info into the checkout
-    shutil.copytree(ROOT, src, ignore=COPY_IGNORE)
+    shutil.copytree(ROOT, src, ignore=copy_ignore)
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
                            "-w", str(tmp / "dist"), str(src)], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr

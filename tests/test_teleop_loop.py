@@ -251,7 +251,7 @@ def test_push_t_demo_records_its_outcome_and_says_it_is_not_mirrored(meshcat, tm
     assert action[-1, 1] < action[0, 1] - 0.02 and action[-1, 0] == pytest.approx(action[0, 0])  # down = -y
     meta = ds.episode_meta(0)
     assert "coverage" in record and {k: meta.info[k] for k in record} == as_json(record)
-    assert "mirror: none (push-t has no mirror (its TaskDef is not mirror-symmetric): demos are not mirrored)" in lines
+    assert "mirror: none (push-t has no mirror (its TaskDef's mirror is None): demos are not mirrored)" in lines
 
 
 def test_arm_bindings_and_mapping_drive_an_arm_task_registered_under_another_name(meshcat, tmp_path):
