@@ -13,7 +13,6 @@ absolute difference below 3 grey levels.
 """
 
 import numpy as np
-import pytest
 
 import lcdp.envs as envs
 from lcdp.datagen.dataset import Dataset, DatasetWriter
