@@ -10,7 +10,6 @@ Public API (imported lazily, so `import lcdp.policy` stays cheap):
     list_checkpoints(path) -> [checkpoint folder]     (one checkpoint, or every one a run kept)
     PolicyConfig.window(m) -> Window                   (frame / action offsets, chunk length, action start)
     MAX_CONTEXT (92): the longest context, in training and in the LeafSystem's ring buffer
-    bench_train(task=..., data=None, preset="tiny", arch="unet_xattn", context=20, ...) -> dict
     PolicyConfig, TrainConfig, RunConfig (config.py), CheckpointError (checkpoint.py)
 
 `lcdp train` is `lcdp.policy.train` (add_arguments / run); its flags are generated from the config
@@ -21,7 +20,6 @@ _EXPORTS = {
     "load_policy": "checkpoint", "list_checkpoints": "checkpoint", "CheckpointError": "checkpoint",
     "DiffusionPolicy": "policy", "Window": "window", "MAX_CONTEXT": "config",
     "PolicyConfig": "config", "TrainConfig": "config", "RunConfig": "config", "ConfigError": "config",
-    "bench_train": "bench",
 }
 
 

@@ -11,7 +11,8 @@ pytest.importorskip("pydrake")
 from pydrake.lcm import DrakeLcm  # noqa: E402
 
 import lcdp.envs  # noqa: E402
-from lcdp.eval.evaluate import PolicySpec, make_policy_factory  # noqa: E402
+from lcdp.eval.config import PolicySpec
+from lcdp.eval.policies import make_policy_factory  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import build_deploy_diagram  # noqa: E402
 from lcdp.eval.hardware.sim_diagram import build_sim_robot  # noqa: E402
 from lcdp.eval.hardware.deployable import deployable_task  # noqa: E402
@@ -43,7 +44,7 @@ def test_sim_robot_builds_the_cell_of_the_tasks_scenario(moved_task):
 
 def test_deploy_diagram_takes_dims_and_controller_from_the_scene(moved_task):
     scene = moved_task.make_scene(cameras=False)
-    system = make_policy_factory(PolicySpec("expert"), "grasp-return")(scene)
+    system = make_policy_factory(PolicySpec(kind="expert"), "grasp-return")(scene)
     deploy = build_deploy_diagram(system, scene, DrakeLcm("memq://lcdp_cell_test_deploy"))
     dims = scene.spec.dims
     assert deploy.proprio.get_output_port().size() == dims["proprio"]

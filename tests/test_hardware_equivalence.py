@@ -17,7 +17,8 @@ from pydrake.lcm import DrakeLcm  # noqa: E402
 from pydrake.systems.analysis import Simulator  # noqa: E402
 
 from lcdp.envs.arm_control import EndEffectorController  # noqa: E402
-from lcdp.eval.evaluate import PolicySpec, make_policy_factory  # noqa: E402
+from lcdp.eval.config import PolicySpec
+from lcdp.eval.policies import make_policy_factory  # noqa: E402
 from lcdp.eval.hardware import channels as ch  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import DeployOptions, build_deploy_diagram  # noqa: E402
 from lcdp.eval.runner import ClosedLoop  # noqa: E402
@@ -31,7 +32,7 @@ TICKS, SEED = 12, 11
 
 def test_deploy_and_eval_give_the_same_actions(tmp_path):
     ckpt = tiny_checkpoint(tmp_path / "tiny", obs="image", context=2, spread=0.06)
-    factory = make_policy_factory(PolicySpec("checkpoint", ckpt=str(ckpt)), "grasp-return")
+    factory = make_policy_factory(PolicySpec(kind="checkpoint", ckpt=str(ckpt)), "grasp-return")
 
     # ---- evaluation diagram: record the frames and the actions ---------------------------------
     loop = ClosedLoop("grasp-return", factory, cameras=True)

@@ -141,12 +141,13 @@ class Timed:
 
 def make_policy_system(args, scene):
     """(policy system, its PolicySpec) from the same factory `lcdp eval` uses."""
-    from lcdp.eval.evaluate import PolicySpec, make_policy_factory
+    from lcdp.eval.config import PolicySpec
+    from lcdp.eval.policies import make_policy_factory
 
     if args.policy == "expert":
-        spec = PolicySpec("expert")
+        spec = PolicySpec(kind="expert")
     else:
-        spec = PolicySpec("checkpoint", ckpt=args.ckpt, device=args.device, context=args.context,
+        spec = PolicySpec(kind="checkpoint", ckpt=args.ckpt, device=args.device, context=args.context,
                           n_action_steps=args.n_action_steps)
     return make_policy_factory(spec, args.task)(scene), spec
 
