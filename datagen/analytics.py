@@ -19,22 +19,34 @@ from lcdp.envs.tasks import ARM
 from lcdp.envs.geometry import brick_pose_from_state, extent_along, vector_to_pose
 
 
-def memory_gap(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray, tol: float = 1e-3) -> int:
-    """G for one demo. `robot_positions[t]` is observed at frame t; `commands[t]` is the action there.
-
-    The wait is the last run of frames with both the robot and its command at neutral (a robot
-    that also starts at neutral rests there once before the first manipulation).
-    """
-    robot_off = np.linalg.norm(robot_positions - neutral, axis=1) > tol
-    command_off = np.linalg.norm(commands - neutral, axis=1) > tol
-    rest = np.flatnonzero(~robot_off & ~command_off)
-    if len(rest) == 0:
-        raise ValueError("the demo never rests at the neutral configuration")
-    start = end = int(rest[-1])
-    while start > 0 and not robot_off[start - 1] and not command_off[start - 1]:
+def final_rest(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray,
+               tol: float = 1e-3) -> tuple[int, int] | None:
+    """(first, last) frame of the demo's final rest: the last run of frames in which both the robot
+    and its command are at neutral (within `tol`); None if they never are. A robot that also starts
+    at neutral rests there once before the first manipulation: that run is not the final one."""
+    at_rest = ~_off_neutral(robot_positions, neutral, tol) & ~_off_neutral(commands, neutral, tol)
+    frames = np.flatnonzero(at_rest)
+    if len(frames) == 0:
+        return None
+    start = end = int(frames[-1])
+    while start > 0 and at_rest[start - 1]:
         start -= 1
-    leaving = np.flatnonzero(command_off[end + 1 :])
-    before = np.flatnonzero(robot_off[:start])
+    return start, end
+
+
+def _off_neutral(values: np.ndarray, neutral: np.ndarray, tol: float) -> np.ndarray:
+    return np.linalg.norm(values - neutral, axis=1) > tol
+
+
+def memory_gap(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray, tol: float = 1e-3) -> int:
+    """G for one demo. `robot_positions[t]` is observed at frame t; `commands[t]` is the action there;
+    the wait is the `final_rest`."""
+    rest = final_rest(robot_positions, commands, neutral, tol)
+    if rest is None:
+        raise ValueError("the demo never rests at the neutral configuration")
+    start, end = rest
+    leaving = np.flatnonzero(_off_neutral(commands, neutral, tol)[end + 1 :])
+    before = np.flatnonzero(_off_neutral(robot_positions, neutral, tol)[:start])
     if len(leaving) == 0 or len(before) == 0:
         raise ValueError("the demo does not arrive at and then leave the neutral configuration")
     return int(end + 1 + leaving[0]) - int(before[-1])
@@ -80,16 +92,12 @@ def side_gap(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> i
 
     Everything in between is side-independent by construction (lowering at the center, release,
     retreat, the move to neutral, the rest, the re-grasp at the center), so this is much longer than
-    `memory_gap`'s G, which spans the rest alone."""
+    `memory_gap`'s G, which spans the rest alone. Both take the rest from `final_rest`."""
     robot, command, neutral = scene.robot_and_command(frames)
-    off_r = np.linalg.norm(robot - neutral, axis=1) > 1e-3
-    off_c = np.linalg.norm(command - neutral, axis=1) > 1e-3
-    rest = np.flatnonzero(~off_r & ~off_c)
-    if len(rest) == 0:
+    rest = final_rest(robot, command, neutral)
+    if rest is None:
         return None
-    start = end = int(rest[-1])
-    while start > 0 and not off_r[start - 1] and not off_c[start - 1]:
-        start -= 1
+    start, end = rest
     brick_xy = frames["state"][:, :2].astype(float)
     slid = np.linalg.norm(np.diff(brick_xy, axis=0), axis=1) > move  # slid[i]: the brick moved from i to i + 1
     shown = np.flatnonzero(slid[:start]) + 1

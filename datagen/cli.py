@@ -8,7 +8,10 @@ from lcdp.datagen.generate import generate, print_summary
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("task", choices=["push-return", "grasp-return"], help="task with a scripted expert")
+    from lcdp.envs import TASKS
+
+    parser.add_argument("task", choices=TASKS.names(lambda task: task.has_expert),
+                        help="a registered task with a scripted expert")
     parser.add_argument("--n", type=int, default=48, help="number of successful demos wanted, split evenly over the modes")
     parser.add_argument("--out", default=None, help="dataset path (default: data/TASK.zarr); an existing one is resumed")
     parser.add_argument("--seed", type=int, default=0, help="first episode seed")

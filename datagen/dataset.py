@@ -313,11 +313,8 @@ class DatasetWriter:
         self._append(meta["episode_ends"], np.asarray([end], dtype=np.int64))  # the commit point
         return meta["episode_ends"].shape[0] - 1
 
-    def close(self) -> None:
-        pass
-
     def __enter__(self) -> "DatasetWriter":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, *_) -> None:
+        """Nothing to release: `add_episode` has committed every episode when it returns."""

@@ -32,10 +32,9 @@ def make_expert(task: str, scene):
     return lcdp.envs.get_task(task).make_expert(scene)
 
 
-def _init_worker(task: str, images: bool) -> None:
-    import lcdp.envs
-
-    task_def = lcdp.envs.get_task(task)
+def _init_worker(task_def, images: bool) -> None:
+    """Build this process's env and expert. The worker gets the TaskDef itself, not its name: a task
+    registered at run time in the parent (`TASKS.register`) is not in a fresh process's registry."""
     env = task_def.make_env(cameras=images)
     _worker_state.update(task=task_def, env=env, expert=task_def.make_expert(env.scene))
 
@@ -49,14 +48,21 @@ def run_expert_episode(seed: int, mode: str) -> Episode:
     return episode
 
 
-def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, images: bool = True,
+def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, images: bool = True,
              progress: bool = True) -> dict:
-    """Fill the dataset at `out` up to `n` successful demos (n / modes per mode); returns a summary."""
+    """Fill the dataset at `out` up to `n` successful demos (n / modes per mode); returns a summary.
+
+    `task` is a registered task's name (or a `TaskDef`); it needs a scripted expert."""
     import lcdp.envs
 
     if n < 1:
         raise ValueError("--n must be at least 1")
-    spec = lcdp.envs.task_spec(task)
+    task_def = task if isinstance(task, lcdp.envs.TaskDef) else lcdp.envs.get_task(task)
+    if not task_def.has_expert:
+        raise ValueError(f"task {task_def.name!r} has no scripted expert (tasks with one: "
+                         f"{', '.join(lcdp.envs.TASKS.names(lambda t: t.has_expert))})")
+    task = task_def.name
+    spec = task_def.spec
     modes = list(spec.modes)
     wanted = {m: n // len(modes) + (1 if i < n % len(modes) else 0) for i, m in enumerate(modes)}
     meta = spec.to_meta()
@@ -78,7 +84,7 @@ def generate(task: str, n: int, out: str | Path, *, seed: int = 0, workers: int 
     bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
     ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
     workers = max(1, int(workers))
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task, images)) as pool:
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task_def, images)) as pool:
         in_flight: dict[int, object] = {}
         planned = Counter()  # successes still possible from seeds in flight, per mode
 

@@ -9,7 +9,7 @@ joint and finger desired states, ramped over each period; the scene and the hard
 from __future__ import annotations
 
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.inverse_kinematics import (
     DifferentialInverseKinematicsParameters,
     DifferentialInverseKinematicsStatus,
@@ -104,8 +104,6 @@ class EndEffectorController(LeafSystem):
     Outputs ramp linearly from the previous to the current command over one period.
     """
 
-    N_STATE = 18
-
     def __init__(self, ik: ArmDiffIk, width_range: tuple[float, float], workspace: dict,
                  projection_tolerance: float = 1e-3):
         super().__init__()
@@ -115,7 +113,8 @@ class EndEffectorController(LeafSystem):
         self.width_lo, self.width_hi = width_range
         self.box_lo = np.array([workspace["x"][0], workspace["y"][0], workspace["z"][0]], dtype=float)
         self.box_hi = np.array([workspace["x"][1], workspace["y"][1], workspace["z"][1]], dtype=float)
-        self._memo: dict = {}
+        self._memo: dict = {}  # (q_cmd, cleaned action) bytes -> diff IK's result
+        self._targets: dict = {}  # cleaned action bytes -> its target pose
         self.DeclareVectorInputPort("action", ACTION_DIM)
         default = np.concatenate([ik.q_neutral, ik.q_neutral, [0.1, 0.1, 0.0, 0.0]])
         self._xd = self.DeclareDiscreteState(BasicVector(default))
@@ -128,21 +127,36 @@ class EndEffectorController(LeafSystem):
 
     # -- pure pieces, shared with GraspScene.prepare_action --
     def clean(self, action: np.ndarray) -> tuple[np.ndarray, bool, bool]:
-        """(cleaned action, rotation projected materially, position or opening clipped)."""
-        a = np.asarray(action, dtype=float).reshape(-1).copy()
+        """(cleaned action, rotation projected materially, position or opening clipped).
+
+        The rotation is projected here, once per action: the cleaned action is remembered with its
+        target pose, so cleaning it again (this system's update after `GraspScene.prepare_action`)
+        and solving for it project nothing. An action equal to a cleaned one is clean (cleaning is
+        idempotent), so a raw action wired straight to the port is still projected."""
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.tobytes() in self._targets:
+            return a.copy(), False, False
+        a = a.copy()
         R, moved = project_rotation(a[3:12])
-        if moved > 1e-12:  # (an orthonormal block stays bit-identical: cleaning is idempotent)
+        if moved > 1e-12:  # (an orthonormal block stays bit-identical)
             a[3:12] = R.reshape(-1)
         p = np.clip(a[:3], self.box_lo, self.box_hi)
         w = float(np.clip(a[12], self.width_lo, self.width_hi))
         clipped = bool(np.any(p != a[:3]) or w != a[12])
         a[:3], a[12] = p, w
+        if len(self._targets) > 4:
+            self._targets.clear()
+        self._targets[a.tobytes()] = RigidTransform(RotationMatrix(R), a[:3])
         return a, moved > self.projection_tolerance, clipped
 
     def solve(self, q_cmd: np.ndarray, cleaned: np.ndarray) -> tuple[np.ndarray, bool]:
-        key = (np.asarray(q_cmd, dtype=float).tobytes(), np.asarray(cleaned, dtype=float).tobytes())
+        """(next joint command, target not reached) for a cleaned action, from joint command `q_cmd`."""
+        cleaned = np.asarray(cleaned, dtype=float)
+        key = (np.asarray(q_cmd, dtype=float).tobytes(), cleaned.tobytes())
         if key not in self._memo:
-            X, _ = vector_to_pose(cleaned)
+            X = self._targets.get(key[1])
+            if X is None:  # not cleaned here
+                X, _ = vector_to_pose(cleaned)
             if len(self._memo) > 4:
                 self._memo.clear()
             self._memo[key] = self.ik.step(q_cmd, X)

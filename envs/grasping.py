@@ -4,8 +4,9 @@ and two mats, as a Drake diagram (SPEC §3, issue 3).
 Diagram ports (exported):
   input  `action`          13: commanded end-effector (wsg::grasp_frame) position (3, m), rotation
                            matrix row-major (9) and gripper opening (1, m). `prepare_action` projects
-                           the rotation to the nearest rotation (SVD) and clips position and opening;
-                           the controller projects again, so a system wired straight to the port is
+                           the rotation to the nearest rotation (SVD) and clips position and opening,
+                           once per action (the controller recognizes what it cleaned); the controller
+                           cleans any other action itself, so a system wired straight to the port is
                            safe too.
   output `proprio`         13: measured end-effector position (3), rotation row-major (9), opening (1)
   output `state`           17, privileged: brick position (3), the first two columns of the brick's
@@ -52,13 +53,14 @@ from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.controllers import InverseDynamics
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Context, Diagram, LeafSystem
 from pydrake.systems.primitives import MatrixGain
 
 from lcdp.envs.arm_control import ACTION_DIM, ArmDiffIk, EndEffectorController
 from lcdp.envs.geometry import box_corners, brick_pose_from_state, extent_along, pose_to_vector, vector_to_pose
 from lcdp.envs.monitor import MemoryTaskMonitor
-from lcdp.envs.scene import Scenario, add_plant, box_footprints, export_observations_and_build, load_scenario
+from lcdp.envs.scene import (Scenario, box_footprints, export_observations_and_build, load_scenario, model_body,
+                             start_diagram)
 from lcdp.envs.spec import TaskSpec
 
 PROPRIO_DIM = 13
@@ -147,14 +149,12 @@ class GraspScene:
             },
         )
 
-        builder = DiagramBuilder()
-        plant, scene_graph = add_plant(builder, scenario, packages)
-        plant.Finalize()
+        builder, plant, scene_graph = start_diagram(scenario, packages)
         self.plant, self.scene_graph = plant, scene_graph
         arm = plant.GetModelInstanceByName(task["robot_model"])
         wsg = plant.GetModelInstanceByName(task["gripper_model"])
         self.arm, self.wsg = arm, wsg
-        self.brick_body = plant.GetBodyByName(task["object_model"], plant.GetModelInstanceByName(task["object_model"]))
+        self.brick_body = model_body(plant, task["object_model"])
         self.arm_joints = [plant.GetJointByName(f"iiwa_joint_{k}", arm) for k in range(1, 8)]
         self.left_joint = plant.GetJointByName("left_finger_sliding_joint", wsg)
         self.right_joint = plant.GetJointByName("right_finger_sliding_joint", wsg)

@@ -21,11 +21,12 @@ import shapely
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Context, Diagram, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, Saturation
 
 from lcdp.envs.monitor import CoverageMonitor, MemoryTaskMonitor, place, overlap_fraction, yaw_of
-from lcdp.envs.scene import Scenario, add_plant, box_footprints, export_observations_and_build, load_scenario
+from lcdp.envs.scene import (Scenario, box_footprints, export_observations_and_build, load_scenario, model_body,
+                             start_diagram)
 from lcdp.envs.spec import TaskSpec
 
 
@@ -119,13 +120,10 @@ class PushScene:
             },
         )
 
-        builder = DiagramBuilder()
-        plant, scene_graph = add_plant(builder, scenario, packages)
-        plant.Finalize()
+        builder, plant, scene_graph = start_diagram(scenario, packages)
         self.plant, self.scene_graph = plant, scene_graph
         robot = plant.GetModelInstanceByName(task["robot_model"])
-        obj = plant.GetModelInstanceByName(task["object_model"])
-        self.object_body = plant.GetBodyByName(task["object_model"], obj)
+        self.object_body = model_body(plant, task["object_model"])
         self.pusher_body = plant.GetBodyByName("pusher", robot)
         self._joints = [plant.GetJointByName(n, robot) for n in ("pusher_x", "pusher_y")]
         gains = task["pd_gains"]
@@ -201,9 +199,7 @@ class PushTScene(PushScene):
 
     def _setup_task(self, markers):
         self.goal = shapely.union_all(list(markers.values()))
-        plant = self.plant
-        X_WG = plant.EvalBodyPoseInWorld(
-            plant.CreateDefaultContext(), plant.GetBodyByName("goal", plant.GetModelInstanceByName("goal")))
+        X_WG = self.plant.EvalBodyPoseInWorld(self.plant.CreateDefaultContext(), model_body(self.plant, "goal"))
         self.goal_pose = (*X_WG.translation()[:2], yaw_of(X_WG.rotation().matrix()))
 
     def sample_initial_condition(self, rng: np.random.Generator, mode: str) -> PlanarInitialCondition:

@@ -78,6 +78,19 @@ def add_plant(builder: DiagramBuilder, scenario: Scenario, packages: list[str] =
     return plant, scene_graph
 
 
+def start_diagram(scenario: Scenario, packages: list[str] = ()) -> tuple[DiagramBuilder, MultibodyPlant, SceneGraph]:
+    """A builder holding the scenario's plant, finalized, and its scene graph: how every scene starts."""
+    builder = DiagramBuilder()
+    plant, scene_graph = add_plant(builder, scenario, packages)
+    plant.Finalize()
+    return builder, plant, scene_graph
+
+
+def model_body(plant: MultibodyPlant, model: str):
+    """The body named like its model instance (a scenario's object models: `brick`, `block`, ...)."""
+    return plant.GetBodyByName(model, plant.GetModelInstanceByName(model))
+
+
 def add_cameras(
     builder: DiagramBuilder,
     plant: MultibodyPlant,

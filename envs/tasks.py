@@ -147,9 +147,13 @@ def _task_block(path: str) -> dict:
     class _Loader(yaml.SafeLoader):
         pass
 
-    _Loader.add_multi_constructor("!", lambda loader, suffix, node: None)
+    _Loader.add_multi_constructor("!", lambda *_: None)
     with open(path) as f:
-        return yaml.load(f, Loader=_Loader)["task"]
+        scenario = yaml.load(f, Loader=_Loader)
+    task = scenario.get("task") if isinstance(scenario, dict) else None
+    if not isinstance(task, dict):
+        raise ValueError(f"{path}: a scenario needs a `task:` block of task constants")
+    return task
 
 
 # ---- the registry ---------------------------------------------------------------------------------
@@ -192,6 +196,12 @@ class TaskRegistry(Mapping):
         if not isinstance(task, TaskDef):
             raise TypeError(f"expected a TaskDef, got {type(task).__name__}")
         self._all()[task.name] = task
+        return task
+
+    def unregister(self, name: str) -> TaskDef:
+        """Remove a task (one `register` added, in a test or a notebook); returns its TaskDef."""
+        task = self[name]
+        del self._tasks[name]
         return task
 
     def __getitem__(self, name: str) -> TaskDef:

@@ -23,10 +23,10 @@ def push_return_cams():
     return envs.make("push-return", cameras=True)
 
 
-def _at(env, x, y, yaw, pusher=(0.2, -0.2), mode="left"):
-    """State after placing the block at a pose and letting the scene settle for one step."""
-    env.reset(initial_condition=PlanarInitialCondition(mode, (x, y), yaw, pusher))
-    return env
+def _events_at(env, x, y, yaw, pusher=(0.2, -0.2), mode="left"):
+    """The monitor's events after starting an episode with the block at a pose."""
+    _, info = env.reset(initial_condition=PlanarInitialCondition(mode, (x, y), yaw, pusher))
+    return [e["event"] for e in info["events"]]
 
 
 def test_block_on_marker_counts_and_shift_gives_analytic_overlap(push_return):
@@ -43,11 +43,10 @@ def test_block_on_marker_counts_and_shift_gives_analytic_overlap(push_return):
     assert fraction == pytest.approx((block_side - d) / block_side, abs=1e-9)
     # Through the monitor with the simulated scene: exactly on the center marker counts as center.
     center = scene.center_marker.centroid.coords[0]
-    env = _at(push_return, center[0], center[1], 0.0)
-    assert [e["event"] for e in env._info()["events"]] == ["center"]
+    assert _events_at(push_return, center[0], center[1], 0.0) == ["center"]
     # A block hanging 4 mm out of the center marker (5/6 of 6 cm = 93% inside) does not.
-    env = _at(push_return, center[0] + (marker_side - block_side) / 2 + 0.004, center[1], 0.0)
-    assert env._info()["events"] == []
+    assert _events_at(push_return, center[0] + (marker_side - block_side) / 2 + 0.004, center[1], 0.0) == []
+    env = push_return
     # Center, then a block set on its own spawn marker: that is a return to the side it came from.
     env.monitor.update(1.0, at_center=True, at_spawn=None, at_neutral=True, dropped=False)
     env.scene.update_monitor(env.monitor, 2.0, {"state": np.array([cx, cy, 0.0, 0.2, -0.2], dtype=np.float32)})

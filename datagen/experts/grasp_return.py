@@ -250,13 +250,13 @@ def run_until_segment(env, expert, seed, mode, segment):
             raise RuntimeError(f"seed {seed} ({mode}): the episode ended before segment {segment!r}")
 
 
-def release_poses(jobs) -> np.ndarray:
+def release_poses(jobs, task: str = "grasp-return") -> np.ndarray:
     """For (seed, mode) jobs: the brick's pose once the expert has let it go at the center, and the
     center target it aimed for (x, y, z, yaw, target x, y, yaw per row). A module-level function so
     a process pool can run it (the side-independence check of the center pose)."""
     import lcdp.envs
 
-    env = lcdp.envs.make("grasp-return", cameras=False)
+    env = lcdp.envs.make(task, cameras=False)
     expert = GraspReturnExpert(env.scene)
     out = []
     for seed, mode in jobs:

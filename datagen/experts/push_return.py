@@ -120,15 +120,18 @@ class PushReturnExpert:
         return False
 
     # ---- the phase machine ---------------------------------------------------------------------
+    def _approach(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray, push_phase: str) -> None:
+        """One step toward the staging point behind the block for a push to `goal`; there, `push_phase`."""
+        if not self.waypoints:
+            self.waypoints = self._approach_path(block, goal, pusher)
+        if self._follow_waypoints():
+            self.phase = push_phase
+
     def act(self, obs: dict) -> np.ndarray:
         state = np.asarray(obs["state"], dtype=float)
         block, yaw, pusher = state[:2], float(state[2]), state[3:5]
-        c = self.config
         if self.phase == "approach_center":
-            if not self.waypoints:
-                self.waypoints = self._approach_path(block, self.center_goal, pusher)
-            if self._follow_waypoints():
-                self.phase = "push_center"
+            self._approach(block, self.center_goal, pusher, "push_center")
         elif self.phase == "push_center":
             if self._push(block, yaw, self.center_goal, pusher):
                 start, goal = self.push_line
@@ -147,23 +150,20 @@ class PushReturnExpert:
             if self.wait_left <= 0:
                 self.phase = "approach_return"
         elif self.phase == "approach_return":
-            if not self.waypoints:
-                self.waypoints = self._approach_path(block, self.return_goal, pusher)
-            if self._follow_waypoints():
-                self.phase = "push_return"
+            self._approach(block, self.return_goal, pusher, "push_return")
         elif self.phase == "push_return":
             if self._push(block, yaw, self.return_goal, pusher):
                 self.phase = "done"
         return self.command.copy()
 
 
-def center_poses(jobs) -> np.ndarray:
+def center_poses(jobs, task: str = "push-return") -> np.ndarray:
     """For (seed, mode) jobs: the block's pose (x, y, yaw) when the expert has reached neutral after
     pushing it to the center. A module-level function so a process pool can run it (the
     side-independence check of the center pose)."""
     import lcdp.envs
 
-    env = lcdp.envs.make("push-return", cameras=False)
+    env = lcdp.envs.make(task, cameras=False)
     expert = PushReturnExpert(env.scene)
     out = []
     for seed, mode in jobs:
