@@ -113,7 +113,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
                     if "memory_gap_side" in episode.info:
                         side_gaps.append(episode.info["memory_gap_side"])
                     if "contact_offset" in episode.info:
-                        contact_offsets.append(_offset_mm(episode.info["contact_offset"]))
+                        contact_offsets.append(1000.0 * episode.info["contact_offset"])  # m -> mm
                     writer.add_episode(
                         dataset_keys(episode), mode=mode, seed=episode.seed, source="scripted",
                         task_success=True, manipulation_completion=episode.outcome["manipulation_completion"],
@@ -150,13 +150,6 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
                                "n": len(contact_offsets)} if contact_offsets else None),
         "seconds": round(time.time() - started, 1),
     }
-
-
-def _offset_mm(offset) -> float:
-    """A recorded finger-contact offset (a number in m, or a dict holding its norm) in millimetres."""
-    if isinstance(offset, dict):
-        offset = offset.get("norm", offset.get("lateral"))
-    return 1000.0 * float(offset)
 
 
 def print_summary(summary: dict) -> None:
