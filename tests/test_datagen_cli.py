@@ -1,21 +1,17 @@
 """`lcdp datagen` end to end, and every subcommand's --help."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from lcdp.cli import COMMANDS, _available
 from lcdp.datagen.dataset import Dataset
+from lcdp.tests.helpers import run_lcdp
 
 
 def lcdp(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=600)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"lcdp {' '.join(args)} failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
-    return proc
+    return run_lcdp(*args, check=check)
 
 
 def test_datagen_writes_balanced_checked_demos_and_resumes(tmp_path):

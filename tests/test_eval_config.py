@@ -10,13 +10,11 @@ import pytest
 
 from lcdp.envs import TASKS
 from lcdp.eval.config import EvalConfig, PolicySpec
+from lcdp.tests.helpers import run_lcdp
 
 
 def lcdp(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=300)
-    if check:
-        assert proc.returncode == 0, f"lcdp {' '.join(args)}:\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
-    return proc
+    return run_lcdp(*args, timeout=300, check=check)
 
 
 EXPERT = PolicySpec(kind="expert")

@@ -5,7 +5,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,13 +13,11 @@ from scipy.stats import binomtest
 from lcdp.datagen.generate import generate
 from lcdp.eval.metrics import metrics, wilson_interval
 from lcdp.policy.train import train_from_argv
+from lcdp.tests.helpers import run_lcdp
 
 
 def lcdp(*args, check=True, timeout=600):
-    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=timeout)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"lcdp {' '.join(args)} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
-    return proc
+    return run_lcdp(*args, timeout=timeout, check=check)
 
 
 @pytest.fixture(scope="module")

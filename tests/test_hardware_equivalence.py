@@ -43,16 +43,14 @@ def test_deploy_and_eval_give_the_same_actions(tmp_path):
     eval_ctx = loop.policy.GetMyMutableContextFromRoot(loop.context)
     loop.policy.reset_trial(eval_ctx, seed=SEED, initial_action=scene.initial_action(ic))
     frames, robot = [], []
-    read = loop.policy._read_frame
+    scene_system = loop.diagram.GetSubsystemByName("scene")
 
-    def spy(ctx):
-        frame = read(ctx)
+    def on_frame(frame):  # the robot's joints at the frame, for the deploy side's IIWA_STATUS
         frames.append(frame)
-        state = np.asarray(loop._scene_output("state"))
+        state = np.asarray(scene_system.GetOutputPort("state").Eval(scene_system.GetMyContextFromRoot(loop.context)))
         robot.append((state[9:16].copy(), float(state[16])))
-        return frame
 
-    loop.policy._read_frame = spy
+    loop.policy.on_frame = on_frame
     eval_actions = []
     loop.simulator.Initialize()
     for k in range(TICKS):
@@ -74,8 +72,7 @@ def test_deploy_and_eval_give_the_same_actions(tmp_path):
     deploy.policy.reset_trial(ctx["policy"], seed=SEED, initial_action=scene.initial_action(ic))
     deploy.safety.initialize(ctx["safety"], q0, w0)
     seen = []
-    read_deploy = deploy.policy._read_frame
-    deploy.policy._read_frame = lambda c: seen.append(read_deploy(c)) or seen[-1]
+    deploy.policy.on_frame = seen.append
 
     def publish(k):
         q, w = robot[k]

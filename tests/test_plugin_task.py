@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from lcdp.datagen.dataset import Dataset
+from lcdp.tests.helpers import run_lcdp
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK = "push-return-wide"
@@ -35,12 +36,7 @@ def beside_lcdp(target: Path) -> dict:
 
 
 def lcdp(env: dict, *args, check=True, timeout=300):
-    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, env=env,
-                          timeout=timeout)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"lcdp {' '.join(args)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n"
-                             f"{proc.stderr[-3000:]}")
-    return proc
+    return run_lcdp(*args, timeout=timeout, env=env, check=check)
 
 
 @pytest.fixture(scope="module")

@@ -116,9 +116,11 @@ def _dry(capsys, *argv):
 
 def test_dry_run_reads_dims_from_the_registry_so_a_plugin_task_works(capsys):
     name = "push-return-dry-run-plugin"
-    if name not in lcdp.envs.TASKS:
-        lcdp.envs.TASKS.register(dataclasses.replace(lcdp.envs.TASKS["push-return"], name=name))
-    plugin = _dry(capsys, "--task", name, "--obs", "state")
+    lcdp.envs.TASKS.register(dataclasses.replace(lcdp.envs.TASKS["push-return"], name=name))
+    try:
+        plugin = _dry(capsys, "--task", name, "--obs", "state")
+    finally:
+        lcdp.envs.TASKS.unregister(name)
     assert plugin == _dry(capsys, "--task", "push-return", "--obs", "state")
     grasp = _dry(capsys, "--task", "grasp-return", "--obs", "state")  # its state size comes from the scene
     assert grasp["encoder_params"] == 0 and grasp["denoiser_params"] != plugin["denoiser_params"]

@@ -11,14 +11,13 @@ import yaml
 
 from lcdp.eval.experiments.sweep import SweepConfig, cells, print_commands
 from lcdp.policy.config import PolicyConfig, RunConfig, TrainConfig
+from lcdp.tests.helpers import run_lcdp
 
 GRIDS = Path(__file__).resolve().parents[1] / "eval" / "experiments" / "sweeps"
 
 
 def lcdp(*args):
-    proc = subprocess.run([sys.executable, "-m", "lcdp.cli", *args], capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, f"{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
-    return proc.stdout
+    return run_lcdp(*args, timeout=900, check=True).stdout
 
 
 def _config(out):

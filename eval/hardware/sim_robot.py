@@ -115,8 +115,6 @@ def run(args) -> int:
         "mode": args.mode,
         "seed": args.seed,
         **outcome,
-        "task_success": bool(outcome["task_success"]),
-        "manipulation_completion": bool(outcome["manipulation_completion"]),
         "ended": ended,
         "sim_time": round(context.get_time(), 3),
         "wall_time": round(wall, 3),
