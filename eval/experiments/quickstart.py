@@ -1,12 +1,14 @@
-"""`lcdp quickstart`: the paper's memory result on a CPU laptop, from one command.
+"""`lcdp quickstart [--task TASK] [--obs state|image]`: one of the paper's findings on a CPU, from one command.
 
-Scripted grasp-and-return demos (N = 24), two state-observation UNet + cross-attention policies, one
-at a short context (T_o = 4) and one longer than the task's memory gap G, each evaluated on at least
-100 trials (half per side); then the table of the three metrics with Wilson intervals and a plot of
-success against context length. The long context is chosen from the demos' measured side gap
-(the frames from the last observation that shows which mat the brick came from to the first action
-that depends on it: about 65 frames). A short-context policy cannot tell the phases of the task
-apart nor remember the side; the long one can.
+Each built-in quickstart is a sweep config in eval/experiments/quickstarts/ (`TASK.yaml`, or
+`TASK-image.yaml` for image observations) with a `quickstart:` block: the claims the run should show
+(one cell's metric against a threshold, or its interval against a value) and the dataset info key of
+the task's memory gap. The quickstart generates the demos, checks that the longest context covers the
+measured gap, runs the sweep (cells side by side, batched evaluation), and prints the table, the
+claims with yes / NO, and the sweep's JSON line (SPEC §9).
+
+The default, grasp-and-return, is the paper's memory result: a short-context policy (T_o = 4) cannot
+remember which mat the brick came from (nor tell the task's phases apart), a long-context one can.
 """
 
 from __future__ import annotations
@@ -15,126 +17,159 @@ import argparse
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from lcdp.eval.experiments.sweep import (DataGrid, EvalGrid, SweepConfig, TrainGrid, datagen_command,
-                                         dataset_path, run_logged, run_sweep)
+import yaml
+
+from lcdp.eval.experiments.sweep import SweepConfig, cells, datagen_command, dataset_path, run_logged, run_sweep
 from lcdp.eval.metrics import format_rate
-from lcdp.policy.config import MAX_CONTEXT
 
-TASK = "grasp-return"
-SHORT_CONTEXT = 4
-DEFAULT_STEPS = 1600
-TIME_LIMIT = 25.0
-PAST = "short:16"  # past actions predicted by the long-context policy (the short one predicts all 4)
+DEFAULT_TASK = "grasp-return"
+QUICKSTARTS = Path(__file__).with_name("quickstarts")
 
 
-def long_context_for(gap: int) -> int:
-    """A multiple of 4 that holds the whole gap and about a second more (a policy may be slower than
-    the demos), at most the longest context a policy can have."""
-    return min(MAX_CONTEXT, 4 * math.ceil((gap + 12) / 4))
+def quickstart_file(task: str, obs: str) -> Path:
+    path = QUICKSTARTS / f"{task}{'-image' if obs == 'image' else ''}.yaml"
+    if not path.is_file():
+        there = ", ".join(sorted(p.stem for p in QUICKSTARTS.glob("*.yaml")))
+        raise ValueError(f"no built-in quickstart for --task {task} --obs {obs} (built in: {there}); "
+                         "`lcdp sweep CONFIG` runs any grid")
+    return path
 
 
-def measured_gap(path: Path) -> int:
-    """The longest side gap over the dataset's demos (frames from the last observation that shows the
-    side to the first action that depends on it), recomputed from the recorded frames."""
-    import lcdp.envs
-    from lcdp.datagen.analytics import side_gap
-    from lcdp.datagen.dataset import Dataset
+@dataclass(frozen=True)
+class Claim:
+    """One check of the finding on one cell: its `metric` is at least `at_least`, or its 95% interval
+    contains `contains` (an undefined metric, with no trial to compute it on, passes `contains`)."""
 
-    ds = Dataset(path)
-    scene = lcdp.envs.make_scene(TASK, cameras=False)
-    gaps = [side_gap(scene, ds.episode(i, ("proprio", "state", "action"))) for i in range(ds.n_episodes)]
-    gaps = [g for g in gaps if g is not None]
-    if not gaps:
-        raise ValueError(f"{path} holds no demo with a side gap (did the expert return the brick?)")
-    return max(gaps)
+    cell: dict
+    metric: str
+    says: str
+    at_least: float | None = None
+    contains: float | None = None
+
+    def __post_init__(self):
+        if (self.at_least is None) == (self.contains is None):
+            raise ValueError(f"quickstart claim {self.says!r}: give exactly one of at_least, contains")
+
+    def selects(self, cell: dict) -> bool:
+        return all(cell.get(key) == value for key, value in self.cell.items())
+
+    def holds(self, metrics: dict) -> bool:
+        m = metrics.get(self.metric)
+        if m is None or m["n"] == 0:
+            return self.contains is not None
+        if self.at_least is not None:
+            return m["rate"] >= self.at_least
+        return m["ci95"][0] <= self.contains <= m["ci95"][1]
+
+    def line(self, cells: list[dict]) -> str:
+        chosen = [c for c in cells if self.selects(c)]
+        if len(chosen) != 1:
+            return f"  {self.says}: no single cell matches {self.cell} ({len(chosen)} do)"
+        metrics = chosen[0]["metrics"]
+        rule = f">= {self.at_least}" if self.at_least is not None else f"interval contains {self.contains}"
+        shown = format_rate(metrics[self.metric]) if self.metric in metrics else "undefined"
+        verdict = "yes" if self.holds(metrics) else "NO"
+        return f"  {self.says}: {self.metric.replace('_', ' ')} {shown} ({rule}): {verdict}"
+
+
+@dataclass(frozen=True)
+class Quickstart:
+    sweep: SweepConfig
+    claims: tuple[Claim, ...]
+    gap_key: str | None  # the dataset info key holding each demo's memory gap
+    expected_minutes: float | None
+
+    @classmethod
+    def load(cls, path: Path) -> "Quickstart":
+        d = yaml.safe_load(path.read_text())
+        block = d.pop("quickstart", None) or {}
+        unknown = set(block) - {"claims", "gap", "minutes"}
+        if unknown:
+            raise ValueError(f"{path}: unknown quickstart keys {sorted(unknown)} (known: claims, gap, minutes)")
+        claims = tuple(Claim(**c) for c in block.get("claims", []))
+        return cls(SweepConfig.from_dict(d), claims, block.get("gap"), block.get("minutes"))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="runs/quickstart")
-    parser.add_argument("--trials", type=int, default=100, help="trials per policy (half per side); 200: the full protocol")
-    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="training steps per policy")
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--time-limit", type=float, default=TIME_LIMIT,
-                        help="seconds per trial (the scripted demos take 13-16 s)")
-    parser.add_argument("--workers", type=int, default=2, help="processes per stage (the two policies train side by side)")
-    parser.add_argument("--n", type=int, default=24, help="scripted demos")
+    parser.add_argument("--task", default=DEFAULT_TASK, help=f"which built-in quickstart (default {DEFAULT_TASK})")
+    parser.add_argument("--obs", choices=("state", "image"), default="state", help="the policies' observations")
+    parser.add_argument("--out", default=None, help="output folder (default: the quickstart's, runs/quickstart...)")
+    parser.add_argument("--trials", type=int, default=None, help="trials per policy (half per side for memory "
+                        "tasks; default: the quickstart's, 100); 200: the full protocol")
+    parser.add_argument("--steps", type=int, default=None, help="training steps per policy")
+    parser.add_argument("--n", type=int, default=None, help="scripted demos (one data scale instead of the quickstart's)")
+    parser.add_argument("--time-limit", type=float, default=None, help="seconds per trial")
+    parser.add_argument("--workers", type=int, default=None, help="processes for datagen and each evaluation")
 
 
-def quickstart_config(args: argparse.Namespace) -> SweepConfig:
-    """The built-in sweep: both cells train at once (one core each), then evaluate with batched trials."""
-    return SweepConfig(
-        task=TASK,
-        out=str(args.out),
-        data=DataGrid(n=[args.n], seed=0, images=False, workers=args.workers),
-        train=TrainGrid(arch=["unet_xattn"], obs=["state"], context=[SHORT_CONTEXT], history=["fixed"], seeds=[0],
-                        policy={"preset": "tiny", "past": PAST, "prediction_type": "sample"},
-                        train={"steps": args.steps, "batch_size": args.batch_size, "lr": 1e-3,
-                               "warmup_steps": min(100, args.steps // 5), "val_every": max(1, args.steps // 2),
-                               "action_val_windows": 8},
-                        threads=1),
-        eval=EvalGrid(trials=args.trials, workers=args.workers, checkpoints="latest", time_limit=args.time_limit,
-                      batch=max(1, math.ceil(args.trials / (2 * args.workers)))),
-        jobs=2,
-    )
+def configure(args: argparse.Namespace) -> Quickstart:
+    """The built-in quickstart with the command line's overrides applied."""
+    for flag in ("trials", "steps", "n", "workers"):
+        if getattr(args, flag) is not None and getattr(args, flag) < 1:
+            raise ValueError(f"--{flag.replace('_', '-')} must be at least 1")
+    quickstart = Quickstart.load(quickstart_file(args.task, args.obs))
+    sweep = quickstart.sweep
+    if args.out:
+        sweep.out = str(args.out)
+    if args.n:
+        sweep.data.n = [args.n]
+    if args.workers:
+        sweep.data.workers = sweep.eval.workers = args.workers
+    if args.steps:
+        sweep.train.train["steps"] = args.steps
+        sweep.train.train["warmup_steps"] = min(sweep.train.train.get("warmup_steps", 100), args.steps // 5)
+        sweep.train.train["val_every"] = max(1, args.steps // 2)
+    if args.trials:
+        sweep.eval.trials = args.trials
+    if args.time_limit:
+        sweep.eval.time_limit = args.time_limit
+    # Each cell's trials run in lockstep chunks, two per worker: one batched denoiser call per tick.
+    sweep.eval.batch = max(1, math.ceil(sweep.eval.trials / (2 * sweep.eval.workers)))
+    return quickstart
+
+
+def measured_gap(path: Path, key: str) -> int | None:
+    """The longest memory gap over the dataset's demos, as datagen recorded it in each episode's info."""
+    from lcdp.datagen.dataset import Dataset
+
+    ds = Dataset(path)
+    gaps = [ds.episode_meta(i).info.get(key) for i in range(ds.n_episodes)]
+    gaps = [g for g in gaps if g is not None]
+    return max(gaps) if gaps else None
 
 
 def run(args: argparse.Namespace) -> int:
     started = time.time()
-    out = Path(args.out)
-    config = quickstart_config(args)
-    print(f"quickstart: {args.n} scripted grasp-and-return demos -> {dataset_path(config, args.n)}", flush=True)
-    run_logged(datagen_command(config, args.n), out / "sweep.log")
-    gap = measured_gap(dataset_path(config, args.n))
-    long_context = long_context_for(gap)
-    config.train.context = [SHORT_CONTEXT, long_context]
-    print(f"quickstart: side gap G = {gap} frames (last frame that shows the side -> first action that depends on "
-          f"it); policies at T_o = {SHORT_CONTEXT} (cannot see the side) and T_o = {long_context} (can); "
-          f"about 19 minutes on two cores", flush=True)
-    table = run_sweep(config)
+    quickstart = configure(args)
+    sweep = quickstart.sweep
+    out = Path(sweep.out)
+    for n in sweep.data.n:
+        print(f"quickstart: {n} scripted {sweep.task} demos -> {dataset_path(sweep, n)}", flush=True)
+        run_logged(datagen_command(sweep, n), out / "sweep.log")
+    longest = max(sweep.train.context)
+    if quickstart.gap_key:
+        gap = max(filter(None, (measured_gap(dataset_path(sweep, n), quickstart.gap_key) for n in sweep.data.n)),
+                  default=None)
+        if gap is None:
+            raise ValueError(f"the demos record no {quickstart.gap_key!r}: did the expert finish its task?")
+        print(f"quickstart: memory gap G = {gap} frames (the last frame that shows the side -> the first action "
+              f"that depends on it); the longest context, T_o = {longest}, "
+              f"{'covers it' if longest > gap else 'does NOT cover it'}", flush=True)
+    minutes = f"; about {quickstart.expected_minutes:g} minutes on two cores" if quickstart.expected_minutes else ""
+    print(f"quickstart: {len(cells(sweep))} policies (T_o = {', '.join(map(str, sweep.train.context))}){minutes}",
+          flush=True)
+    table = run_sweep(sweep)
     table["seconds"] = round(time.time() - started, 1)
     (out / "results.json").write_text(json.dumps(table, indent=2))
-
     print("\n" + (out / "results.md").read_text())
-    by_context = {c["context"]: c for c in table["cells"]}
-    short, long_ = by_context.get(SHORT_CONTEXT), by_context.get(long_context)
-    if short and long_:
-        for line in explain(short["metrics"], long_["metrics"], long_context, gap):
-            print(line)
+    if quickstart.claims:
+        print("What it should show (the paper's finding):")
+        for claim in quickstart.claims:
+            print(claim.line(table["cells"]))
     print(f"\ntable: {out / 'results.md'}   plot: {out / 'success_vs_context.png'}   "
           f"cells: {out / 'cells'}   ({table['seconds'] / 60:.1f} min)")
     print(json.dumps(table))
     return 0
-
-
-def reproduced(short: dict, long_: dict) -> tuple[bool, bool]:
-    """The two checks of the paper's finding: (short policy's contextual success interval reaches 0.5
-    or lies below it, or is undefined; long policy's task success >= 0.8 with its interval above the
-    short one's)."""
-    ctx = short["contextual_success"]
-    memoryless = ctx["n"] == 0 or ctx["ci95"][0] <= 0.5
-    lt, st = long_["task_success"], short["task_success"]
-    remembers = lt["rate"] >= 0.8 and lt["ci95"][0] > st["ci95"][1]
-    return memoryless, remembers
-
-
-def explain(short: dict, long_: dict, long_context: int, gap: int) -> list[str]:
-    memoryless, remembers = reproduced(short, long_)
-    lines = ["What the numbers mean:",
-             f"  T_o = {SHORT_CONTEXT}: manipulation completion {format_rate(short['manipulation_completion'])}, "
-             f"contextual success {format_rate(short['contextual_success'])}.",
-             "    Four frames cannot tell the first pick from the second or say whether the brick has been to the",
-             "    center yet, so the policy switches between subroutines and rarely completes the manipulation;",
-             "    of the trials it does complete, the share returned to the right mat is a coin flip at best.",
-             f"  T_o = {long_context}: task success {format_rate(long_['task_success'])}, contextual success "
-             f"{format_rate(long_['contextual_success'])}.",
-             f"    The context spans the {gap}-frame side gap, so the policy can see which mat the brick came from;",
-             "    what it still gets wrong is mostly manipulation (missed first picks), not the side."]
-    lines.append(f"  short context memoryless (contextual success interval reaches 0.5 or is undefined): "
-                 f"{'yes' if memoryless else 'NO'}")
-    lines.append(f"  long context remembers (task success >= 0.8, interval above the short one's): "
-                 f"{'yes' if remembers else 'NO'}")
-    if not remembers:
-        lines.append("    (not at this training length on this budget; see README, 'What you should see')")
-    return lines

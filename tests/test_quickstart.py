@@ -1,0 +1,58 @@
+"""The built-in quickstarts: every one loads as a valid sweep, overrides apply, claims judge metrics right."""
+
+import argparse
+
+import pytest
+
+from lcdp.eval.experiments import quickstart as qs
+from lcdp.eval.experiments.sweep import cell_run_config, cells
+from lcdp.eval.metrics import rate
+
+
+def _args(*argv):
+    parser = argparse.ArgumentParser()
+    qs.add_arguments(parser)
+    return parser.parse_args(list(argv))
+
+
+@pytest.mark.parametrize("path", sorted(qs.QUICKSTARTS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_built_in_quickstart_is_a_valid_sweep_with_claims_on_its_cells(path):
+    quickstart = qs.Quickstart.load(path)
+    names = [{"context": c.context, "data": c.data, "history": c.history, "arch": c.arch} for c in cells(quickstart.sweep)]
+    assert quickstart.claims
+    for claim in quickstart.claims:
+        assert sum(all(n.get(k) == v for k, v in claim.cell.items()) for n in names) == 1, claim
+
+
+def test_overrides_reach_every_cell_and_the_batch_follows_the_trials(tmp_path):
+    quickstart = qs.configure(_args("--steps", "300", "--trials", "40", "--n", "12", "--out", str(tmp_path)))
+    sweep = quickstart.sweep
+    assert sweep.data.n == [12] and sweep.eval.trials == 40
+    assert sweep.eval.batch == 10  # two lockstep chunks per worker
+    for cell in cells(sweep):
+        train = cell_run_config(sweep, cell).train
+        assert train.steps == 300 and train.warmup_steps == 60 and train.val_every == 150
+        assert train.out.startswith(str(tmp_path))
+
+
+def test_bad_requests_are_refused_with_a_message():
+    with pytest.raises(ValueError, match="no built-in quickstart for --task push-x"):
+        qs.configure(_args("--task", "push-x"))
+    with pytest.raises(ValueError, match="--trials must be at least 1"):
+        qs.configure(_args("--trials", "0"))
+
+
+def test_claims_judge_rates_and_intervals():
+    coin = {"contextual_success": rate(10, 20), "task_success": rate(17, 20)}
+    assert qs.Claim(cell={}, metric="contextual_success", contains=0.5, says="").holds(coin)
+    assert not qs.Claim(cell={}, metric="task_success", contains=0.5, says="").holds(coin)
+    assert qs.Claim(cell={}, metric="task_success", at_least=0.85, says="").holds(coin)
+    assert not qs.Claim(cell={}, metric="task_success", at_least=0.9, says="").holds(coin)
+    undefined = {"contextual_success": rate(0, 0)}
+    assert qs.Claim(cell={}, metric="contextual_success", contains=0.5, says="").holds(undefined)
+    assert not qs.Claim(cell={}, metric="contextual_success", at_least=0.5, says="").holds(undefined)
+    line = qs.Claim(cell={"context": 4}, metric="task_success", at_least=0.9, says="short").line(
+        [{"context": 4, "metrics": coin}, {"context": 8, "metrics": coin}])
+    assert line.endswith(": NO") and "17/20" in line
+    with pytest.raises(ValueError, match="exactly one"):
+        qs.Claim(cell={}, metric="task_success", says="x")
