@@ -15,6 +15,8 @@ pytest.importorskip("pydrake")
 from drake import lcmt_iiwa_command, lcmt_iiwa_status  # noqa: E402
 from pydrake.lcm import DrakeLcm  # noqa: E402
 
+import lcdp.envs  # noqa: E402
+from lcdp.eval.hardware.lcm_url import exposure_warning, joined_interfaces  # noqa: E402
 from lcdp.tests.helpers import Lcdp  # noqa: E402
 
 
@@ -72,19 +74,24 @@ def test_tiny_checkpoint_runs_to_its_time_limit(tiny_ckpt, loopback_lcm_url):
 
 
 class _Listener:
-    """IIWA_COMMAND and IIWA_STATUS as this test process hears them."""
+    """IIWA_COMMAND and IIWA_STATUS as this test process hears them: (arrival time, joint positions
+    [, estimated joint velocities])."""
 
     def __init__(self, url):
         self.lcm = DrakeLcm(url)
         self.commands: list[tuple[float, np.ndarray]] = []
-        self.status: list[tuple[float, np.ndarray]] = []
+        self.status: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.lcm.Subscribe("IIWA_COMMAND", lambda d: self.commands.append(
             (time.monotonic(), np.array(lcmt_iiwa_command.decode(d).joint_position))))
-        self.lcm.Subscribe("IIWA_STATUS", lambda d: self.status.append(
-            (time.monotonic(), np.array(lcmt_iiwa_status.decode(d).joint_position_measured))))
+        self.lcm.Subscribe("IIWA_STATUS", self._on_status)
         self.running = True
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
+
+    def _on_status(self, data):
+        msg = lcmt_iiwa_status.decode(data)
+        self.status.append((time.monotonic(), np.array(msg.joint_position_measured),
+                            np.array(msg.joint_velocity_estimated)))
 
     def _spin(self):
         while self.running:
@@ -95,49 +102,65 @@ class _Listener:
         self.thread.join(2)
 
 
-def test_lost_status_holds_last_measured_position(loopback_lcm_url):
-    """Kill the robot side mid-motion: deploy says so within the timeout and holds the measured position."""
+def _warns_of_exposure(proc) -> bool:
+    return "warning: LCM group" in proc.stderr() or "warning: cannot tell" in proc.stderr()
+
+
+def test_hold_stops_commanding_and_a_restarted_robot_is_not_driven(loopback_lcm_url):
+    """Kill -9 the robot side mid-motion, then start it again (issue 16). Deploy reports HOLD within
+    the status timeout and sends nothing more, so the restarted arm (home, far from where the old one
+    died) stays within the iiwa's velocity limits. A deploy that went on commanding the held pose
+    drove the new arm there from home in about 0.1 s (joint 6 at ~16 rad/s)."""
     url = loopback_lcm_url
     timeout = 0.5
-    robot = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40", "--no-cameras")
-    deploy = None
+    scene = lcdp.envs.get_task("grasp-return").make_scene(cameras=False)
+    v_max = scene.controller.ik.plant.GetVelocityUpperLimits()
     listener = _Listener(url)
+    robot = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "40", "--no-cameras")
+    deploy = restarted = None
     try:
         assert robot.wait_for_err("listening on", 30) is not None, robot.stderr()
         deploy = Lcdp("deploy", "grasp-return", "--policy", "expert", "--lcm", url, "--duration", "30",
                       "--status-timeout", timeout)
         assert deploy.wait_for_err("started from the measured robot", 30) is not None, deploy.stderr()
-        time.sleep(3.0)  # the expert is moving toward its first grasp
+        time.sleep(2.0)  # the expert swings the arm ~1 rad from home (joints 2, 6, 7) toward its grasp
         robot.proc.kill()  # SIGKILL: the cable is pulled, no goodbye
         killed = time.monotonic()
         robot.proc.wait()
         held_at = deploy.wait_for_err("HOLD", 5)
         assert held_at is not None, deploy.stderr()
         delay = held_at - killed
+        silence = held_at - listener.status[-1][0]  # since the robot's last words (a loaded robot may stall first)
         line = next(line for _, line in deploy.err if "HOLD" in line)
         assert "lost IIWA_STATUS" in line or "lost SCHUNK_WSG_STATUS" in line, line
-        assert "holding the last measured position" in line
-        assert timeout - 0.06 <= delay <= timeout + 0.5, delay  # (0.06: WSG status is 20 Hz)
-        time.sleep(0.5)
-        assert listener.status[-1][0] < killed + 0.1  # (the robot's last words may land just after the kill)
-        after = [q for t, q in listener.commands if t > held_at + 0.05]
-        assert len(after) > 20  # deploy keeps commanding...
-        for q in after:  # ...one position, unchanged...
-            np.testing.assert_allclose(q, after[0], atol=1e-9)
-        # ...and that position is one the robot reported just before it died, not the policy's. (Not
-        # necessarily the very last status this test heard: on a loaded machine the deploy process can
-        # miss the final UDP datagram or two, and holds the last one it did get.)
-        final = [q for t, q in listener.status if t > killed - 0.1]
-        assert final and min(np.abs(after[0] - q).max() for q in final) < 1e-9
-        moving = [q for t, q in listener.commands if killed - 2.0 < t < killed]
-        assert np.abs(moving[-1] - moving[0]).max() > 0.01  # it was moving when the status stopped
-        deploy.signal(signal.SIGINT)
-        assert deploy.wait(15) == 3
+        assert timeout - 0.06 <= silence and delay <= timeout + 0.5, (silence, delay)  # (0.06: WSG status is 20 Hz)
+        q_died = listener.status[-1][1]
+        moving = [q for t, q in listener.commands if killed - 1.0 < t < killed]
+        assert np.abs(moving[-1] - moving[0]).max() > 0.05  # it was moving when the status stopped
+
+        # The robot side comes back (a restarted driver, or the cable plugged in again).
+        restarted = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "3", "--no-cameras")
+        assert restarted.wait(60) == 0, restarted.stderr()
+        outcome = restarted.last_json()
+        new = [(q, v) for t, q, v in listener.status if t > killed + 0.2]  # the restarted robot's own status
+        assert len(new) > 300, len(new)  # 3 s at 200 Hz
+        assert np.abs(new[0][0] - q_died).max() > 0.3  # it starts at home, far from where the old arm died
+        speed = np.max([np.abs(v) / v_max for _, v in new], axis=0)  # of each joint's velocity limit
+        assert speed.max() <= 1.0, f"the restarted arm moved at {np.round(speed, 2)} of its velocity limits"
+        assert outcome["commands"]["IIWA_COMMAND"]["count"] == 0 and outcome["first_command_sim_time"] is None
+        assert not [t for t, _ in listener.commands if t > held_at + 0.05]  # not one command after the HOLD
+        # HOLD ended the deploy at once (it had --duration 30), with its report.
+        assert deploy.wait(15) == 3, deploy.stderr()
         report = deploy.last_json()
         assert report["hold"] is True and report["ended"] == "hold" and "lost" in report["hold_reason"]
-        print(f"\nHOLD reported {delay:.3f} s after the robot died (timeout {timeout} s)")
+        assert "stopped commanding" in line and "Traceback" not in deploy.stderr()
+        # Both commands say when their LCM group is reachable from the network (lcm_url.exposure_warning).
+        expected = exposure_warning(url, joined_interfaces("239.255.76.67")) is not None
+        assert _warns_of_exposure(deploy) == _warns_of_exposure(restarted) == expected
+        print(f"\nHOLD reported {delay:.3f} s after the robot died (timeout {timeout} s); restarted arm's peak "
+              f"speed {speed.max():.3f} of its limit")
     finally:
         listener.stop()
-        for proc in (robot, deploy):
+        for proc in (robot, deploy, restarted):
             if proc is not None:
                 proc.kill()

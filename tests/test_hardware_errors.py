@@ -125,11 +125,9 @@ def _filter(watch=None, clock=None):
     return f, lines
 
 
-def _step(f, ctx, q_des, w_des, q_meas=np.zeros(7), w_meas=0.05):
+def _step(f, ctx, q_des, w_des):
     f.get_input_port(0).FixValue(ctx, np.asarray(q_des, float))
     f.get_input_port(1).FixValue(ctx, [w_des])
-    f.get_input_port(2).FixValue(ctx, np.asarray(q_meas, float))
-    f.get_input_port(3).FixValue(ctx, [w_meas, 0.0])
     f._update(ctx, ctx.get_mutable_state())  # the periodic event's handler, in place
     return (np.array(f.GetOutputPort("iiwa_position_command").Eval(ctx)),
             float(f.GetOutputPort("wsg_position_command").Eval(ctx)[0]))
@@ -160,26 +158,32 @@ def test_safety_filter_limits_steps_joints_and_gripper():
     assert not f.holding(ctx) and not lines
 
 
-def test_safety_filter_holds_on_lost_status_and_on_nan():
+def _commanding(f, ctx) -> bool:
+    return bool(f.GetOutputPort("commanding").Eval(ctx)[0])
+
+
+def test_safety_filter_stops_commanding_on_lost_status_and_on_nan():
     watch = _Watch()
     t = [0.0]
     f, lines = _filter(watch, clock=lambda: t[0])
     ctx = f.CreateDefaultContext()
     f.initialize(ctx, np.zeros(7), 0.05)
+    assert _commanding(f, ctx)
     t[0] = 0.005
-    _step(f, ctx, np.full(7, 0.001), 0.05)
+    q_sent, w_sent = _step(f, ctx, np.full(7, 0.5), 0.07)
     watch.ages["IIWA_STATUS"] = 0.6
-    q_meas = np.full(7, 0.2)
     t[0] = 0.010
-    q, w = _step(f, ctx, np.full(7, 0.9), 0.1, q_meas=q_meas, w_meas=0.03)
-    np.testing.assert_allclose(q, q_meas)
-    assert w == pytest.approx(0.03) and f.holding(ctx)
+    q, w = _step(f, ctx, np.full(7, 0.9), 0.1)
+    assert f.holding(ctx) and not _commanding(f, ctx)  # nothing more is published
+    np.testing.assert_allclose(q, q_sent)  # (the last command, which the drivers hold, unsent again)
+    assert w == pytest.approx(w_sent)
     assert len(lines) == 1 and "lost IIWA_STATUS" in lines[0] and "0.60 s" in lines[0]
-    watch.ages["IIWA_STATUS"] = 0.0  # latched: a returning status does not resume motion
+    assert "stopped commanding" in lines[0]
+    watch.ages["IIWA_STATUS"] = 0.0  # latched: a returning status does not resume anything
     t[0] = 0.015
-    q, _ = _step(f, ctx, np.full(7, 0.9), 0.1, q_meas=np.zeros(7))
-    np.testing.assert_allclose(q, q_meas)
-    assert len(lines) == 1
+    q, _ = _step(f, ctx, np.full(7, 0.9), 0.1)
+    np.testing.assert_allclose(q, q_sent)
+    assert not _commanding(f, ctx) and len(lines) == 1
 
     # A stall of the deploy loop itself (the update comes late) is judged after the next pump.
     watch = _Watch()
@@ -202,7 +206,44 @@ def test_safety_filter_holds_on_lost_status_and_on_nan():
 
     f, lines = _filter(_Watch(), clock=lambda: 0.0)
     ctx = f.CreateDefaultContext()
-    f.initialize(ctx, np.zeros(7), 0.05)
-    q, _ = _step(f, ctx, np.full(7, np.nan), 0.05, q_meas=np.full(7, 0.1))
+    f.initialize(ctx, np.full(7, 0.1), 0.05)
+    q, _ = _step(f, ctx, np.full(7, np.nan), 0.05)
     np.testing.assert_allclose(q, np.full(7, 0.1))
-    assert f.holding(ctx) and "non-finite" in lines[0]
+    assert f.holding(ctx) and not _commanding(f, ctx) and "non-finite" in lines[0]
+
+
+def test_command_publisher_sends_nothing_once_commanding_drops():
+    """The publisher of the deploy diagram, simulated: 200 Hz / 20 Hz while commanding, then silence."""
+    from drake import lcmt_iiwa_command, lcmt_schunk_wsg_command
+    from pydrake.lcm import DrakeLcm
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from lcdp.eval.hardware.deploy_diagram import CommandPublisher
+
+    lcm = DrakeLcm("memq://lcdp_command_publisher_test")
+    heard = {"IIWA_COMMAND": [], "SCHUNK_WSG_COMMAND": []}
+    lcm.Subscribe("IIWA_COMMAND", lambda d: heard["IIWA_COMMAND"].append(lcmt_iiwa_command.decode(d)))
+    lcm.Subscribe("SCHUNK_WSG_COMMAND", lambda d: heard["SCHUNK_WSG_COMMAND"].append(lcmt_schunk_wsg_command.decode(d)))
+    builder = DiagramBuilder()
+    publisher = builder.AddSystem(CommandPublisher(lcm, 7, 0.005, 0.05))
+    sources = {name: builder.AddSystem(ConstantVectorSource(value)) for name, value in (
+        ("iiwa_position", np.linspace(-0.3, 0.3, 7)), ("wsg_position", [0.042]), ("commanding", [1.0]))}
+    for name, source in sources.items():
+        builder.Connect(source.get_output_port(), publisher.GetInputPort(name))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.1)
+    lcm.HandleSubscriptions(0)
+    n_iiwa, n_wsg = len(heard["IIWA_COMMAND"]), len(heard["SCHUNK_WSG_COMMAND"])
+    assert n_iiwa == 21 and n_wsg == 3, (n_iiwa, n_wsg)  # t = 0, 0.005, ..., 0.1 and 0, 0.05, 0.1
+    msg = heard["IIWA_COMMAND"][-1]
+    np.testing.assert_allclose(msg.joint_position, np.linspace(-0.3, 0.3, 7))
+    assert msg.num_joints == 7 and msg.num_torques == 0 and msg.utime == 100000
+    assert heard["SCHUNK_WSG_COMMAND"][-1].target_position_mm == pytest.approx(42.0)
+    assert publisher.sent == {"IIWA_COMMAND": n_iiwa, "SCHUNK_WSG_COMMAND": n_wsg}
+    source = sources["commanding"]
+    source.get_mutable_source_value(source.GetMyMutableContextFromRoot(simulator.get_mutable_context())).SetFromVector([0.0])
+    simulator.AdvanceTo(1.0)
+    lcm.HandleSubscriptions(0)
+    assert (len(heard["IIWA_COMMAND"]), len(heard["SCHUNK_WSG_COMMAND"])) == (n_iiwa, n_wsg)

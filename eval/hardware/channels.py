@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-# Loopback only: ttl=0 keeps multicast packets on this machine. On a robot network use the
-# cell's URL (e.g. udpm://239.255.76.67:7667?ttl=1) on both the policy computer and the drivers.
-DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
+# LCM's usual group on a port of lcdp's own (LCM's default 7667 is every other LCM program's bus).
+# ttl=0 keeps what this machine *sends* on this machine; what it *receives* depends on the interface
+# the group is joined on (the route for 239.255.76.67): see lcm_url.exposure_warning and README
+# "Safety". On a robot network use the cell's URL (e.g. udpm://239.255.76.67:7670?ttl=1) on both
+# the policy computer and the drivers.
+LCDP_LCM_PORT = 7670
+DEFAULT_LCM_URL = f"udpm://239.255.76.67:{LCDP_LCM_PORT}?ttl=0"
 
 IIWA_COMMAND = "IIWA_COMMAND"
 IIWA_STATUS = "IIWA_STATUS"

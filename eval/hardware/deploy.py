@@ -11,8 +11,10 @@ gives the controller, the dims and the rate.
 Startup waits (`--startup-timeout`) for IIWA_STATUS, SCHUNK_WSG_STATUS and every stream the policy
 reads, then starts every command from the measured robot. The run ends at `--duration`, on Ctrl-C
 or SIGTERM (the arm keeps its last command), and prints one JSON line with its figures. If a
-status stream goes silent for longer than `--status-timeout`, the safety filter holds the last
-measured position, says so on stderr, and the run ends with exit code 3.
+status stream goes silent for longer than `--status-timeout` (or a command is not finite), the
+safety filter latches HOLD: from that update on nothing more is sent (the robot's drivers hold on
+their own, and a driver restarted later is never commanded by this run), one line on stderr says
+why, and the run ends at once with exit code 3.
 """
 
 from __future__ import annotations
@@ -41,7 +43,8 @@ def add_arguments(parser) -> None:
                         help="`expert`: the scripted expert (needs the brick pose on "
                              f"{ch.BRICK_STATE}, which only `lcdp sim-robot` publishes)")
     parser.add_argument("--lcm", default=ch.DEFAULT_LCM_URL, metavar="URL",
-                        help=f"LCM URL of the robot's drivers (default {ch.DEFAULT_LCM_URL}: this machine only)")
+                        help=f"LCM URL of the robot's drivers (default {ch.DEFAULT_LCM_URL}: sends stay on this machine; "
+                             "see README, Safety: LCM, for what it receives)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="seconds to run (default: the task's time limit)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed of the policy's sampler")
@@ -192,11 +195,13 @@ def run(args) -> int:
 
     from lcdp.envs.arm_control import EndEffectorController
     from lcdp.eval.hardware.deploy_diagram import (
-        DeployOptions, build_deploy_diagram, decode_brick, decode_initial, hold_messages)
-    from lcdp.eval.hardware.lcm_url import open_lcm
+        DeployOptions, build_deploy_diagram, decode_brick, decode_initial, iiwa_command_message,
+        wsg_command_message)
+    from lcdp.eval.hardware.lcm_url import open_lcm, warn_if_exposed
 
     torch.set_num_threads(max(1, args.threads))
     lcm = open_lcm(args.lcm)
+    warn_if_exposed(args.lcm, "lcdp deploy")
     system, spec = make_policy_system(args, scene)
     options = DeployOptions(command_period=1.0 / args.command_rate, status_timeout=args.status_timeout,
                             camera_timeout=args.camera_timeout)
@@ -260,21 +265,26 @@ def run(args) -> int:
         # Advance one command period at a time so that every command sent is known to the latency probe.
         for j in range(1, sub_steps + 1):
             simulator.AdvanceTo(((steps - 1) + j / sub_steps) * period)
+            if safety.holding(contexts["safety"]):
+                break  # nothing was sent in this update, and nothing will be
             q_cmd = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
             if last_q is None or np.any(q_cmd != last_q):
                 latency.on_command(q_cmd, time.monotonic())
                 last_q = q_cmd
         behind_max = max(behind_max, (time.monotonic() - started) - root.get_time() / args.realtime_rate)
+        if safety.holding(contexts["safety"]):
+            break  # HOLD ends the run: the robot's drivers hold, this process has nothing left to send
     wall = time.monotonic() - started
-    # Leave the arm where it was last told to be (or, after a HOLD, where it was last measured).
-    q_last = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
-    w_last = float(safety.GetOutputPort("wsg_position_command").Eval(contexts["safety"])[0])
-    iiwa_msg, wsg_msg = hold_messages(q_last, w_last, int(root.get_time() * 1e6))
-    lcm.Publish(ch.IIWA_COMMAND, iiwa_msg)
-    lcm.Publish(ch.WSG_COMMAND, wsg_msg)
+    holding = safety.holding(contexts["safety"])
+    if not holding:
+        # Leave the arm and gripper where they were last told to be (one more copy of the last command).
+        q_last = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
+        w_last = float(safety.GetOutputPort("wsg_position_command").Eval(contexts["safety"])[0])
+        utime = int(root.get_time() * 1e6)
+        lcm.Publish(ch.IIWA_COMMAND, iiwa_command_message(q_last, utime))
+        lcm.Publish(ch.WSG_COMMAND, wsg_command_message(w_last, utime))
     if ended.startswith("stopped"):
         _log(f"{ended}: the arm holds its last command")
-    holding = safety.holding(contexts["safety"])
     stats = deploy.watch.stats
     record = {
         "task": args.task,
@@ -290,6 +300,7 @@ def run(args) -> int:
         "receive_rate_hz": {c: None if s.rate() is None else round(s.rate(), 1) for c, s in stats.items()},
         "receive_max_gap_s": {c: round(s.gaps_max, 4) for c, s in stats.items()},
         "command_round_trip": latency.summary(),
+        "commands_sent": dict(deploy.publisher.sent),
         "policy_compute": {name: t.summary() for name, t in timers.items()},
         "safety": safety.info(contexts["safety"]),
         "invalid_actions": deploy.policy.invalid_actions(contexts["policy"]),

@@ -11,8 +11,9 @@
       EndEffectorController (configured as the scene's own, on the scene's ArmDiffIk) ──
         arm_desired_state[:7] (ramped over the period), wsg_position ─▶
       CommandSafetyFilter (joint limits, step limit, gripper range, lost-status HOLD) ─▶
-        IiwaCommandSender (position_only) ─▶ LcmPublisherSystem IIWA_COMMAND        (200 Hz)
-        SchunkWsgCommandSender            ─▶ LcmPublisherSystem SCHUNK_WSG_COMMAND  (20 Hz)
+        CommandPublisher: IIWA_COMMAND (lcmt_iiwa_command, position_only)  200 Hz
+                          SCHUNK_WSG_COMMAND (lcmt_schunk_wsg_command)      20 Hz
+                          while the filter's `commanding` is 1; after a HOLD, nothing at all
 
 Everything task-specific comes from the task's scene (a GraspScene built without cameras, from the
 TaskDef's scenario): the rate, the dims of `proprio` and `state`, the controller's configuration
@@ -35,15 +36,9 @@ from drake import (
     lcmt_scope,
 )
 from pydrake.common.value import AbstractValue
-from pydrake.manipulation import (
-    IiwaCommandSender,
-    IiwaControlMode,
-    IiwaStatusReceiver,
-    SchunkWsgCommandSender,
-    SchunkWsgStatusReceiver,
-)
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.lcm import LcmInterfaceSystem, LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.manipulation import IiwaStatusReceiver, SchunkWsgStatusReceiver
+from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem
+from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
 from pydrake.systems.primitives import MatrixGain
 from pydrake.systems.sensors import LcmImageArrayToImages
 
@@ -101,6 +96,46 @@ class PrivilegedState(LeafSystem):
         output.SetFromVector(np.concatenate([brick, q, [width]]))
 
 
+class CommandPublisher(LeafSystem):
+    """IIWA_COMMAND and SCHUNK_WSG_COMMAND, each on its own period, while `commanding` is 1.
+
+    The messages are those of Drake's IiwaCommandSender (position_only: positions, no torques) and
+    SchunkWsgCommandSender (opening in mm, 40 N). Unlike an LcmPublisherSystem, which publishes on
+    every period whatever its input holds, this one sends nothing once the safety filter's HOLD has
+    dropped `commanding` to 0: the drivers then hold on their own, and a driver restarted later
+    never receives a command from this run. `sent` counts the messages sent per channel.
+    """
+
+    def __init__(self, lcm, n_joints: int, iiwa_period: float, wsg_period: float):
+        super().__init__()
+        self.lcm = lcm
+        self.sent = {ch.IIWA_COMMAND: 0, ch.WSG_COMMAND: 0}
+        self.DeclareVectorInputPort("iiwa_position", n_joints)
+        self.DeclareVectorInputPort("wsg_position", 1)
+        self.DeclareVectorInputPort("commanding", 1)
+        self.DeclarePeriodicPublishEvent(iiwa_period, 0.0, self._publish_iiwa)
+        self.DeclarePeriodicPublishEvent(wsg_period, 0.0, self._publish_wsg)
+
+    def _send(self, context, channel: str, data: bytes):
+        if self.GetInputPort("commanding").Eval(context)[0] < 0.5:
+            return EventStatus.DidNothing()
+        self.lcm.Publish(channel, data, context.get_time())
+        self.sent[channel] += 1
+        return EventStatus.Succeeded()
+
+    def _publish_iiwa(self, context):
+        q = self.GetInputPort("iiwa_position").Eval(context)
+        return self._send(context, ch.IIWA_COMMAND, iiwa_command_message(q, _utime(context)))
+
+    def _publish_wsg(self, context):
+        width = self.GetInputPort("wsg_position").Eval(context)[0]
+        return self._send(context, ch.WSG_COMMAND, wsg_command_message(width, _utime(context)))
+
+
+def _utime(context) -> int:
+    return int(round(context.get_time() * 1e6))
+
+
 @dataclass
 class DeployOptions:
     command_period: float = 0.005  # IIWA_COMMAND (the iiwa driver's 200 Hz)
@@ -117,6 +152,7 @@ class DeployDiagram:
     policy: object
     controller: EndEffectorController
     safety: CommandSafetyFilter
+    publisher: CommandPublisher
     proprio: ArmProprio
     iiwa_status: IiwaStatusReceiver
     wsg_status: SchunkWsgStatusReceiver
@@ -219,25 +255,15 @@ def build_deploy_diagram(policy_system, scene, lcm, options: DeployOptions | Non
     builder.Connect(controller.GetOutputPort("arm_desired_state"), take_q.get_input_port())
     builder.Connect(take_q.get_output_port(), safety.GetInputPort("iiwa_position_desired"))
     builder.Connect(controller.GetOutputPort("wsg_position"), safety.GetInputPort("wsg_position_desired"))
-    builder.Connect(q_measured, safety.GetInputPort("iiwa_position_measured"))
-    builder.Connect(wsg_measured, safety.GetInputPort("wsg_state_measured"))
-
-    iiwa_cmd = builder.AddNamedSystem("iiwa_command", IiwaCommandSender(n_joints, IiwaControlMode.kPositionOnly))
-    builder.Connect(safety.GetOutputPort("iiwa_position_command"), iiwa_cmd.GetInputPort("position"))
-    iiwa_pub = builder.AddNamedSystem("pub_IIWA_COMMAND", LcmPublisherSystem.Make(
-        ch.IIWA_COMMAND, lcmt_iiwa_command, interface, publish_period=options.command_period,
-        use_cpp_serializer=True))
-    builder.Connect(iiwa_cmd.get_output_port(), iiwa_pub.get_input_port())
-    wsg_cmd = builder.AddNamedSystem("wsg_command", SchunkWsgCommandSender())
-    builder.Connect(safety.GetOutputPort("wsg_position_command"), wsg_cmd.GetInputPort("position"))
-    wsg_pub = builder.AddNamedSystem("pub_SCHUNK_WSG_COMMAND", LcmPublisherSystem.Make(
-        ch.WSG_COMMAND, lcmt_schunk_wsg_command, interface, publish_period=options.wsg_command_period,
-        use_cpp_serializer=True))
-    builder.Connect(wsg_cmd.get_output_port(), wsg_pub.get_input_port())
+    publisher = builder.AddNamedSystem("command_publisher", CommandPublisher(
+        lcm, n_joints, options.command_period, options.wsg_command_period))
+    for name in ("iiwa_position", "wsg_position"):
+        builder.Connect(safety.GetOutputPort(f"{name}_command"), publisher.GetInputPort(name))
+    builder.Connect(safety.GetOutputPort("commanding"), publisher.GetInputPort("commanding"))
 
     diagram = builder.Build()
     diagram.set_name("lcdp_deploy")
-    return DeployDiagram(diagram, policy, controller, safety, proprio, iiwa_status, wsg_status, watch,
+    return DeployDiagram(diagram, policy, controller, safety, publisher, proprio, iiwa_status, wsg_status, watch,
                          interface, required, inputs)
 
 
@@ -257,16 +283,21 @@ def decode_brick(watch: LcmWatch) -> np.ndarray | None:
     return PrivilegedState.brick(lcmt_scope.decode(stats.payload))
 
 
-def hold_messages(q, width, utime: int) -> tuple[bytes, bytes]:
-    """IIWA_COMMAND and SCHUNK_WSG_COMMAND payloads that hold `q` and `width` (sent at shutdown)."""
-    iiwa = lcmt_iiwa_command()
-    iiwa.utime = int(utime)
-    iiwa.joint_position = [float(v) for v in q]
-    iiwa.num_joints = len(iiwa.joint_position)
-    iiwa.num_torques = 0
-    iiwa.joint_torque = []
-    wsg = lcmt_schunk_wsg_command()
-    wsg.utime = int(utime)
-    wsg.target_position_mm = 1000.0 * float(width)
-    wsg.force = 40.0
-    return iiwa.encode(), wsg.encode()
+def iiwa_command_message(q, utime: int) -> bytes:
+    """An encoded position_only `lcmt_iiwa_command` for joint positions `q` (as IiwaCommandSender's)."""
+    msg = lcmt_iiwa_command()
+    msg.utime = int(utime)
+    msg.joint_position = [float(v) for v in q]
+    msg.num_joints = len(msg.joint_position)
+    msg.num_torques = 0
+    msg.joint_torque = []
+    return msg.encode()
+
+
+def wsg_command_message(width, utime: int, force: float = 40.0) -> bytes:
+    """An encoded `lcmt_schunk_wsg_command` for opening `width` (m) at `force` N (SchunkWsgCommandSender's 40 N)."""
+    msg = lcmt_schunk_wsg_command()
+    msg.utime = int(utime)
+    msg.target_position_mm = 1000.0 * float(width)
+    msg.force = float(force)
+    return msg.encode()

@@ -1,8 +1,10 @@
 """The robot-side safety filter of `lcdp deploy`: every joint and gripper command passes through it.
 
-    desired joints (diff IK, ramped)  ─┐
-    desired opening (policy target)   ─┤  CommandSafetyFilter ──▶ IiwaCommandSender / SchunkWsgCommandSender
-    measured joints / opening (status)─┘
+    desired joints (diff IK, ramped) ─┐                       ┌─ iiwa_position_command ──┐
+    desired opening (policy target)  ─┴─ CommandSafetyFilter ─┼─ wsg_position_command ───┼─▶ CommandPublisher
+                                                              └─ commanding (1; 0: HOLD) ┘
+
+It starts from the measured robot (`initialize`, after the startup wait has seen its status).
 
 Per command period:
   * joint positions are clamped to the arm model's joint limits (minus a margin);
@@ -13,9 +15,12 @@ Per command period:
   * the gripper opening is clamped to the gripper's range;
   * a non-finite desired command, or a watched channel (the iiwa and WSG status, and the camera
     streams an image policy reads) silent for longer than its timeout, latches HOLD (a stall of the
-    deploy loop itself is not mistaken for silence: the check waits for the pump after it): from then on
-    the command is the last measured arm position and gripper opening, and one line on stderr says
-    why. The latch only clears by restarting the deploy.
+    deploy loop itself is not mistaken for silence: the check waits for the pump after it). HOLD
+    means *no command at all* from then on: `commanding` drops to 0 in the same update, so the
+    publisher sends nothing, not even the last command again, and the robot's own drivers hold
+    (each keeps its last command; a driver restarted later starts from its own measured position
+    and never hears this run). One line on stderr says why. The latch only clears by restarting
+    the deploy; a status stream that comes back is not followed.
 """
 
 from __future__ import annotations
@@ -46,14 +51,14 @@ class CommandSafetyFilter(LeafSystem):
         self.hold_wall: float | None = None
         self.DeclareVectorInputPort("iiwa_position_desired", 7)
         self.DeclareVectorInputPort("wsg_position_desired", 1)
-        self.DeclareVectorInputPort("iiwa_position_measured", 7)
-        self.DeclareVectorInputPort("wsg_state_measured", 2)
         self._q = self.DeclareDiscreteState(7)
         self._w = self.DeclareDiscreteState(1)
         self._info = self.DeclareDiscreteState(BasicVector(np.zeros(len(INFO))))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
         self.DeclareStateOutputPort("iiwa_position_command", self._q)
         self.DeclareStateOutputPort("wsg_position_command", self._w)
+        self.DeclareVectorOutputPort("commanding", 1, self._calc_commanding,
+                                     {self.discrete_state_ticket(self._info)})
 
     # ---- setup ----------------------------------------------------------------------------------
     def initialize(self, context, q_measured, width_measured) -> None:
@@ -71,6 +76,9 @@ class CommandSafetyFilter(LeafSystem):
 
     def holding(self, context) -> bool:
         return bool(context.get_discrete_state(self._info).get_value()[0])
+
+    def _calc_commanding(self, context, output) -> None:
+        output.SetFromVector([0.0 if self.holding(context) else 1.0])
 
     # ---- the pure step (also used by tests) ----------------------------------------------------
     def step(self, q_prev, q_desired, wall_dt: float) -> tuple[np.ndarray, bool, bool]:
@@ -101,9 +109,7 @@ class CommandSafetyFilter(LeafSystem):
         wall_dt = now - info[4]
         info[4] = now
         if info[0]:
-            return  # latched: keep commanding the held position
-        q_meas = np.asarray(self.get_input_port(2).Eval(context), float)
-        w_meas = float(self.get_input_port(3).Eval(context)[0])
+            return  # latched: nothing is sent any more (see `commanding`)
         q_des = np.asarray(self.get_input_port(0).Eval(context), float)
         w_des = float(self.get_input_port(1).Eval(context)[0])
         # A watched stream is judged only right after the bus was pumped: when this update comes
@@ -113,14 +119,13 @@ class CommandSafetyFilter(LeafSystem):
         if reason is None and not (np.all(np.isfinite(q_des)) and np.isfinite(w_des)):
             reason = "non-finite desired command"
         if reason is not None:
+            # The last command stays in the state, unsent: it is what the drivers are holding.
             info[0] = 1.0
-            hold_q = np.clip(q_meas, self.q_lo, self.q_hi)
-            hold_w = float(np.clip(w_meas, self.width_lo, self.width_hi))
-            state.get_mutable_discrete_state(self._q).SetFromVector(hold_q)
-            state.get_mutable_discrete_state(self._w).SetFromVector([hold_w])
+            q_last = context.get_discrete_state(self._q).get_value()
+            w_last = float(context.get_discrete_state(self._w).get_value()[0])
             self.hold_reason, self.hold_wall = reason, time.monotonic()
-            self.log(f"lcdp deploy: HOLD: {reason}; holding the last measured position "
-                     f"(arm q = {np.array2string(hold_q, precision=3)}, gripper {hold_w:.3f} m); "
+            self.log(f"lcdp deploy: HOLD: {reason}; stopped commanding: the robot's drivers hold their last "
+                     f"command (arm q = {np.array2string(q_last, precision=3)}, gripper {w_last:.3f} m); "
                      f"restart the deploy to resume")
             return
         q_prev = context.get_discrete_state(self._q).get_value()

@@ -26,7 +26,8 @@ from lcdp.eval.hardware.deployable import add_task_argument, deployable_task
 def add_arguments(parser) -> None:
     add_task_argument(parser, "the cell to simulate")
     parser.add_argument("--lcm", default=ch.DEFAULT_LCM_URL, metavar="URL",
-                        help=f"LCM URL shared with `lcdp deploy` (default {ch.DEFAULT_LCM_URL}: this machine only)")
+                        help=f"LCM URL shared with `lcdp deploy` (default {ch.DEFAULT_LCM_URL}: sends stay on this machine; "
+                             "see README, Safety: LCM, for what it receives)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulated seconds before giving up (default: the task's time limit)")
     parser.add_argument("--seed", type=int, default=0, help="initial condition seed (brick pose on its mat)")
@@ -51,11 +52,12 @@ def run(args) -> int:
     from pydrake.systems.analysis import Simulator
 
     from lcdp.envs.monitor import episode_outcome
-    from lcdp.eval.hardware.lcm_url import open_lcm
+    from lcdp.eval.hardware.lcm_url import open_lcm, warn_if_exposed
     from lcdp.eval.hardware.sim_diagram import build_sim_robot
     from lcdp.eval.hardware.watch import LcmWatch
 
     lcm = open_lcm(args.lcm)
+    warn_if_exposed(args.lcm, "lcdp sim-robot")
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams
