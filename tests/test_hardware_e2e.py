@@ -139,11 +139,11 @@ def test_hold_stops_commanding_and_a_restarted_robot_is_not_driven(loopback_lcm_
         assert np.abs(moving[-1] - moving[0]).max() > 0.05  # it was moving when the status stopped
 
         # The robot side comes back (a restarted driver, or the cable plugged in again).
-        restarted = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "3", "--no-cameras")
+        restarted = Lcdp("sim-robot", "grasp-return", "--lcm", url, "--duration", "2", "--no-cameras")
         assert restarted.wait(60) == 0, restarted.stderr()
         outcome = restarted.last_json()
         new = [(q, v) for t, q, v in listener.status if t > killed + 0.2]  # the restarted robot's own status
-        assert len(new) > 300, len(new)  # 3 s at 200 Hz
+        assert len(new) > 200, len(new)  # 2 s at 200 Hz (a driven arm jumps within 0.1 s of its first command)
         assert np.abs(new[0][0] - q_died).max() > 0.3  # it starts at home, far from where the old arm died
         speed = np.max([np.abs(v) / v_max for _, v in new], axis=0)  # of each joint's velocity limit
         assert speed.max() <= 1.0, f"the restarted arm moved at {np.round(speed, 2)} of its velocity limits"
