@@ -1,4 +1,4 @@
-"""`lcdp eval TASK --ckpt PATH | --policy expert`, and `lcdp eval merge OUT SHARD...`.
+"""`lcdp eval TASK --ckpt PATH | --policy expert [--ray [ADDRESS]]`, and `lcdp eval merge OUT SHARD...`.
 
 One subcommand per registered task (plugins included), all sharing the evaluation options, and
 `merge`. Building the parser reads the registry only (no Drake, no torch).
@@ -24,6 +24,10 @@ def _evaluation_options() -> argparse.ArgumentParser:
     a("--seed", type=int, default=DEFAULT_TRIAL_SEED,
       help=f"first trial seed (default {DEFAULT_TRIAL_SEED}, disjoint from datagen's)")
     a("--workers", type=int, default=1, help="simulation processes (spawned)")
+    a("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+      help="run the trials as Ray tasks: on the cluster at ADDRESS (HOST:PORT, or `auto` for the one "
+      "`ray start` runs here), or on a private local Ray instance without one; the cluster's CPUs "
+      "decide how many run at once (--workers is not used)")
     a("--device", default="cpu", help="torch device of the policy")
     a("--context", type=int, default=None, help="context length to run (variable-history checkpoints)")
     a("--n-action-steps", type=int, default=None, help="actions executed per replanning (default: the checkpoint's, 8)")
@@ -99,6 +103,17 @@ def eval_configs(args: argparse.Namespace) -> tuple[Path, list[EvalConfig]]:
     return out, configs
 
 
+def _pool(args: argparse.Namespace):
+    """Where the trials run: Ray tasks with --ray, else the local process pool."""
+    if args.ray is not None:
+        from lcdp.eval.ray_backend import RayPool
+
+        return RayPool(args.ray, device=args.device, progress=not args.quiet)
+    from lcdp.eval.workers import make_pool
+
+    return make_pool(args.workers)
+
+
 def run(args: argparse.Namespace) -> int:
     from lcdp.eval.metrics import markdown_table
 
@@ -115,9 +130,7 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     out, configs = eval_configs(args)
     from lcdp.eval.evaluate import best_of, evaluate
-    from lcdp.eval.workers import make_pool
-
-    pool = make_pool(args.workers)
+    pool = _pool(args)
     summaries = []
     try:
         for config in configs:

@@ -1,4 +1,4 @@
-"""One evaluation: many trials over worker processes, recorded as JSON lines, summarised with Wilson intervals.
+"""One evaluation: many trials over worker processes (or Ray tasks), recorded as JSON lines, summarised with Wilson intervals.
 
 Output folder:
     eval_config.json  the `EvalConfig` as run
@@ -53,7 +53,9 @@ def evaluate(config: EvalConfig, pool=None) -> dict:
     bar = tqdm(total=len(plan), initial=len(plan) - len(todo), desc=f"eval {config.task} {config.policy.name}",
                unit="trial", disable=not config.progress)
     try:
-        for future in _submit(pool, config, todo, cameras):
+        futures = _submit(pool, config, todo, cameras)
+        # A pool that can say which trials finished first (Ray's) hands them over as they finish.
+        for future in getattr(pool, "as_completed", iter)(futures):
             result = future.result()
             for record in result if isinstance(result, list) else [result]:
                 append_record(path, record)

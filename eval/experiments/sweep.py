@@ -8,7 +8,8 @@ stopped. Results: OUT/results.json (SPEC §9), results.csv, results.md and the p
 
 `--print-commands` writes the cells' train.yaml files and prints the shell lines instead (datagen
 first, then one `lcdp train --config ...; lcdp eval ...` line per cell) for a cluster scheduler;
-`--collect` gathers their outputs into the table.
+`--collect` gathers their outputs into the table. `--ray [ADDRESS]` runs the cells as Ray tasks
+(eval/experiments/ray_sweep.py).
 
 Config (YAML; the shipped grids are in eval/experiments/sweeps/):
     task: grasp-return
@@ -301,6 +302,22 @@ def run_logged(cmd: list[str], log: Path) -> None:
         raise RuntimeError(f"`{_shell(cmd)}` failed (exit {proc.returncode}); see {log}")
 
 
+def train_cell(config: SweepConfig, cell: Cell) -> None:
+    """`lcdp train` of one cell (continuing its latest checkpoint if one exists), logged in its folder."""
+    folder = cell_folder(config, cell)
+    write_train_config(config, cell)
+    cmd = train_command(config, cell)
+    if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
+        cmd.append("--resume")
+    run_logged(cmd, folder / "log.txt")
+
+
+def eval_cell(config: SweepConfig, cell: Cell) -> dict:
+    """`lcdp eval` of one trained cell; its result (see `cell_result`)."""
+    run_logged(eval_command(config, cell), cell_folder(config, cell) / "log.txt")
+    return cell_result(config, cell)
+
+
 def cell_result(config: SweepConfig, cell: Cell) -> dict | None:
     summary_path = cell_folder(config, cell) / "eval" / "summary.json"
     if not summary_path.exists():
@@ -345,34 +362,33 @@ def collect(config: SweepConfig, seconds: float | None = None) -> dict:
     return table
 
 
-def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
+def prepare(config: SweepConfig, progress: bool = True) -> list[Cell]:
+    """Write the sweep's config beside its outputs, generate its datasets; the cells still to run."""
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sweep_config.yaml").write_text(yaml.safe_dump(asdict(config), sort_keys=False))
-    started = time.time()
-    log = out / "sweep.log"
     for n in config.data.n:
-        run_logged(datagen_command(config, n), log)
+        run_logged(datagen_command(config, n), out / "sweep.log")
     todo = [c for c in cells(config) if cell_result(config, c) is None]
     skipped = len(cells(config)) - len(todo)
     if progress and skipped:
         print(f"sweep: {skipped} finished cells skipped", flush=True)
+    return todo
+
+
+def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
+    started = time.time()
+    todo = prepare(config, progress)
 
     def run_cell(i: int, cell: Cell) -> None:
         tag = f"sweep: cell {i + 1}/{len(todo)} {cell.name}"
         if progress:
             print(f"{tag}: training", flush=True)
-        folder = cell_folder(config, cell)
-        write_train_config(config, cell)
-        train_cmd = train_command(config, cell)
-        if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
-            train_cmd.append("--resume")
-        run_logged(train_cmd, folder / "log.txt")
+        train_cell(config, cell)
         if progress:
             print(f"{tag}: evaluating", flush=True)
-        run_logged(eval_command(config, cell), folder / "log.txt")
+        r = eval_cell(config, cell)
         if progress:
-            r = cell_result(config, cell)
             print(f"{tag}: task success {format_rate(r['metrics']['task_success'])}", flush=True)
 
     with ThreadPoolExecutor(config.jobs) as pool:
@@ -387,6 +403,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="override the config's output folder")
     parser.add_argument("--print-commands", action="store_true", help="print the shell lines instead of running")
     parser.add_argument("--collect", action="store_true", help="gather finished cells into the table and plots")
+    parser.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                        help="run the cells as Ray tasks on the cluster at ADDRESS (HOST:PORT or `auto`), or on a "
+                        "private local Ray instance without one (`jobs` is then not used)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -396,7 +415,14 @@ def run(args: argparse.Namespace) -> int:
     if args.print_commands:
         print("\n".join(print_commands(config)))
         return 0
-    table = collect(config) if args.collect else run_sweep(config)
+    if args.collect:
+        table = collect(config)
+    elif args.ray is not None:
+        from lcdp.eval.experiments.ray_sweep import run_sweep_ray
+
+        table = run_sweep_ray(config, args.ray)
+    else:
+        table = run_sweep(config)
     print((Path(config.out) / "results.md").read_text())
     print(f"results: {Path(config.out) / 'results.json'}, plot: {Path(config.out) / 'success_vs_context.png'}")
     print(json.dumps(table))
