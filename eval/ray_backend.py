@@ -46,6 +46,8 @@ def connect(address: str | None = None, *, num_cpus: int | None = None):
     ray = import_ray()
     if ray.is_initialized():
         return ray
+    if not local:
+        _check_reachable(address)
     import logging
 
     kwargs = dict(include_dashboard=False, num_cpus=num_cpus) if local else {}
@@ -57,6 +59,20 @@ def connect(address: str | None = None, *, num_cpus: int | None = None):
     except Exception as err:  # e.g. ray.exceptions.AuthenticationError
         raise ValueError(f"--ray {address}: {type(err).__name__}: {err}") from None
     return ray
+
+
+def _check_reachable(address: str) -> None:
+    """Fail at once, not after Ray's minutes of retries, when nothing listens at a HOST:PORT address."""
+    import socket
+
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return  # `auto`, or a scheme Ray resolves itself
+    try:
+        socket.create_connection((host, int(port)), timeout=5).close()
+    except OSError as err:
+        raise ValueError(f"--ray {address}: no Ray head answers there ({err.strerror or err}); start one with "
+                         f"`ray start --head --port {port}` or pass the address it printed") from None
 
 
 def describe(ray) -> str:

@@ -1,6 +1,7 @@
 """The Ray backend against a real local cluster (`ray start --head` in a subprocess, loopback only):
 `lcdp eval --ray` gives the local pool's records, a Ray worker killed mid-trial loses no finished record,
-and `lcdp sweep --ray` runs a two-cell grid that `--collect` then sees."""
+and `lcdp sweep --ray` runs a two-cell grid that `--collect` then sees; `--ray` alone starts a private
+instance, and an address where no head listens is refused at once."""
 
 import json
 import os
@@ -86,3 +87,21 @@ def test_sweep_on_ray_runs_both_cells_and_collect_sees_them(head, tmp_path):
     collected = collect(SweepConfig.load(config))  # what `lcdp sweep CONFIG --collect` prints, in-process
     assert [c["metrics"] for c in collected["cells"]] == [c["metrics"] for c in table["cells"]]
     assert all(c["metrics"]["task_success"]["n"] == 2 for c in collected["cells"])
+
+
+def test_without_an_address_ray_starts_a_private_instance(tmp_path):
+    out = tmp_path / "eval"
+    env = {"RAY_AUTH_TOKEN": "0" * 32, "RAY_USAGE_STATS_ENABLED": "0"}  # no token file under ~/.ray
+    proc = run_lcdp("eval", "push-return", "--policy", "expert", "--trials", "2", "--time-limit", "2", "--ray",
+                    "--out", out, env=env, timeout=600, check=True)
+    assert "ray: 1 node(s)" in proc.stdout
+    assert [r["trial"] for r in sorted(_records(out), key=lambda r: r["trial"])] == [0, 1]
+
+
+def test_an_address_where_no_head_listens_is_refused_at_once(tmp_path):
+    from lcdp.tests.ray_head import free_port
+
+    port = free_port()
+    proc = run_lcdp("eval", "push-return", "--policy", "expert", "--trials", "1", "--ray", f"127.0.0.1:{port}",
+                    "--out", tmp_path / "eval", timeout=120)
+    assert proc.returncode == 2 and f"--ray 127.0.0.1:{port}: no Ray head answers there" in proc.stderr
