@@ -51,6 +51,16 @@ def test_ray_eval_gives_the_local_pools_records(head, local_records, tmp_path):
         (out / "summary.json").read_text())["metrics"]
 
 
+def test_lockstep_batches_on_ray_give_the_local_records(head, tiny_push_ckpt, tmp_path):
+    """A checkpoint's trials in lockstep batches of 2 (one Ray task per batch, one denoiser call per tick)."""
+    run = ("eval", "push-return", "--ckpt", tiny_push_ckpt, "--trials", "4", "--batch", "2", "--time-limit", "2",
+           "--quiet")
+    run_lcdp(*run, "--ray", head.address, "--out", tmp_path / "ray", env=head.env, timeout=600, check=True)
+    run_lcdp(*run, "--workers", "1", "--out", tmp_path / "local", timeout=600, check=True)
+    assert _outcomes(_records(tmp_path / "ray")) == _outcomes(_records(tmp_path / "local"))
+    assert len(_records(tmp_path / "ray")) == 4
+
+
 def test_a_killed_ray_worker_loses_no_finished_trial(head, local_records, tmp_path):
     out = tmp_path / "eval"
     trials = out / "trials.jsonl"
