@@ -13,7 +13,7 @@ import pytest
 from lcdp.datagen.dataset import Dataset
 from lcdp.tests.helpers import run_lcdp
 
-pytest.importorskip("pyarrow")
+pa = pytest.importorskip("pyarrow")
 pytest.importorskip("av")
 
 
@@ -139,6 +139,17 @@ def test_export_is_laid_out_as_lerobots_loader_reads_it(demos, exports, kind, tm
             "lcdp/manipulation_completion", "lcdp/memory_gap", "lcdp/info"} <= columns
     assert [ep["lcdp/mode"] for ep in episodes] == src.modes() and all(ep["tasks"] == [text] for ep in episodes)
     assert {c.split("/")[2] for c in columns if c.startswith("stats/")} == STATS
+
+    # data/ parquet: the arrow types `datasets` gives those features (Sequence(length) is a fixed-size list).
+    import pyarrow.parquet as pq
+
+    schema = pq.read_schema(next(root.glob("data/*/*.parquet")))
+    assert schema.field("observation.state").type == pa.list_(pa.float32(), 2)
+    assert schema.field("observation.environment_state").type == pa.list_(pa.float32(), 5)
+    assert schema.field("timestamp").type == pa.float32()
+    assert all(schema.field(k).type == pa.int64() for k in ("frame_index", "episode_index", "index", "task_index"))
+    if kind == "png":
+        assert schema.field(CAMERAS[0]).type == pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 
     # data/ through `datasets` with the features of info.json, then one item the way get_item builds it.
     frames = datasets.Dataset.from_parquet(sorted(glob.glob(str(root / "data/*/*.parquet"))),
