@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -63,6 +64,11 @@ class EpisodeMeta:
     manipulation_completion: bool
     mirror_of: int
     info: dict
+
+
+def read_only(path: Path) -> bool:
+    """A folder this process may not write, or whose owner has made it read-only (root included)."""
+    return not os.access(path, os.W_OK | os.X_OK) or not os.stat(path).st_mode & stat.S_IWUSR
 
 
 def _open_group(path: Path, mode: str) -> zarr.Group:
@@ -182,6 +188,8 @@ class DatasetWriter:
         self.task_meta = dict(task_meta)
         if (self.path / ".zgroup").exists():
             Dataset(self.path)  # raises NotAnLcdpDataset for foreign groups
+            if any(read_only(d) for d in (self.path, self.path / "data", self.path / "meta") if d.is_dir()):
+                raise PermissionError(f"{self.path} is read-only; cannot append episodes to it")
             self._root = _open_group(self.path, "r+")
             stored = self._root.attrs.get("task")
             if stored != self.task_meta["task"]:
@@ -190,9 +198,17 @@ class DatasetWriter:
                 )
             self._truncate_partial_tail()
         else:
+            if self.path.exists() and not self.path.is_dir():
+                raise NotAnLcdpDataset(f"{self.path} is a file, not a dataset folder")
             if self.path.exists() and any(self.path.iterdir()):
                 raise NotAnLcdpDataset(f"{self.path} exists, is not empty and is not an lcdp dataset")
-            self._create()
+            if self.path.exists() and read_only(self.path):
+                raise PermissionError(f"{self.path} is read-only; refusing to create a dataset in it")
+            try:
+                self._create()
+            except PermissionError as err:
+                raise PermissionError(f"cannot create the dataset {self.path}: {err.strerror or err} "
+                                      f"(its folder {self.path.absolute().parent} must be writable)") from None
 
     def _create(self) -> None:
         """Build the empty group beside the target and rename it into place, so a reader never

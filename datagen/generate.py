@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lcdp.datagen.dataset import Dataset, DatasetWriter
+from lcdp.datagen.dataset import Dataset, DatasetWriter, read_only
 from lcdp.datagen.analytics import episode_analytics, summarize
 from lcdp.datagen.rollout import Episode, dataset_keys, run_episode
 
@@ -35,6 +35,9 @@ def make_expert(task: str, scene):
 def _init_worker(task_def, images: bool) -> None:
     """Build this process's env and expert. The worker gets the TaskDef itself, not its name: a task
     registered at run time in the parent (`TASKS.register`) is not in a fresh process's registry."""
+    from lcdp.lifetime import die_with_parent
+
+    die_with_parent()  # a killed `lcdp datagen` leaves no worker behind
     env = task_def.make_env(cameras=images)
     _worker_state.update(task=task_def, env=env, expert=task_def.make_expert(env.scene))
 
@@ -48,6 +51,26 @@ def run_expert_episode(seed: int, mode: str) -> Episode:
     return episode
 
 
+def check_out(out: str | Path, images: bool) -> None:
+    """Refuse an `--out` that cannot take this run's episodes, before anything is simulated or created:
+    a file, a folder that is not writable, or a dataset with (or without) images when this run has none
+    (or has them)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; a dataset is a folder: choose another --out")
+    if out.is_dir() and (out / ".zgroup").exists():
+        ds = Dataset(out)
+        has_images = ds.attrs.get("images", "overhead_image" in ds.keys if ds.n_episodes else images)
+        if bool(has_images) != images:
+            raise ValueError(f"--out {out} holds a dataset {'with' if has_images else 'without'} camera images; "
+                             + ("drop --no-images to append to it" if has_images else "pass --no-images to append "
+                                "to it (it was made with --no-images)") + ", or choose another --out")
+    folder = out if out.exists() else next(p for p in out.absolute().parents if p.exists())
+    if read_only(folder) or any(read_only(d) for d in (out / "data", out / "meta") if d.is_dir()):
+        where = "" if folder == out else f" (its folder {folder} is read-only)"
+        raise ValueError(f"--out {out} is not writable{where}: choose a writable --out")
+
+
 def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, images: bool = True,
              progress: bool = True) -> dict:
     """Fill the dataset at `out` up to `n` successful demos (n / modes per mode); returns a summary.
@@ -55,12 +78,14 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
     `task` is a registered task's name (or a `TaskDef`); it needs a scripted expert."""
     import lcdp.envs
 
-    if n < 1:
-        raise ValueError("--n must be at least 1")
+    for flag, value, least in (("--n", n, 1), ("--seed", seed, 0), ("--workers", workers, 1)):
+        if not isinstance(value, int) or value < least:
+            raise ValueError(f"{flag} must be an integer >= {least}, got {value!r}")
     task_def = task if isinstance(task, lcdp.envs.TaskDef) else lcdp.envs.get_task(task)
     if not task_def.has_expert:
         raise ValueError(f"task {task_def.name!r} has no scripted expert (tasks with one: "
                          f"{', '.join(lcdp.envs.TASKS.names(lambda t: t.has_expert))})")
+    check_out(out, images)
     task = task_def.name
     spec = task_def.spec
     modes = list(spec.modes)
@@ -83,7 +108,6 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
     total = sum(need.values())
     bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
     ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
-    workers = max(1, int(workers))
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task_def, images)) as pool:
         in_flight: dict[int, object] = {}
         planned = Counter()  # successes still possible from seeds in flight, per mode

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from lcdp.eval.config import DEFAULT_TRIAL_SEED, POLICY_KINDS, EvalConfig, PolicySpec
@@ -72,26 +73,31 @@ def parse_shard(text: str) -> tuple[int, int]:
         raise ValueError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
 
 
-def policy_specs(args: argparse.Namespace) -> list[PolicySpec]:
-    """The expert, or every checkpoint `--ckpt` names (one folder, or the checkpoints a run saved)."""
+def policy_specs(args: argparse.Namespace, skipped: list[str] | None = None) -> list[PolicySpec]:
+    """The expert, or every checkpoint `--ckpt` names (one folder, or the checkpoints a run saved).
+    With a `skipped` list, a run's unreadable checkpoints are left out and their errors added to it."""
     if (args.policy or "checkpoint") == "expert":
         return [PolicySpec(kind="expert")]
     if not args.ckpt:
         raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")
     from lcdp.policy.checkpoint import list_checkpoints
 
-    return [PolicySpec(kind="checkpoint", ckpt=str(ckpt), device=args.device, context=args.context,
-                       n_action_steps=args.n_action_steps, verify=args.verify)
-            for ckpt in list_checkpoints(args.ckpt)]
+    specs = [PolicySpec(kind="checkpoint", ckpt=str(ckpt), device=args.device, context=args.context,
+                        n_action_steps=args.n_action_steps, verify=args.verify)
+             for ckpt in list_checkpoints(args.ckpt, skipped)]
+    if not specs:
+        raise ValueError(f"--ckpt {args.ckpt}: no readable checkpoint ({'; '.join(skipped or [])})")
+    return specs
 
 
-def eval_configs(args: argparse.Namespace) -> tuple[Path, list[EvalConfig]]:
+def eval_configs(args: argparse.Namespace, skipped: list[str] | None = None) -> tuple[Path, list[EvalConfig]]:
     """The output folder and one EvalConfig per policy (a run's checkpoints each get a subfolder)."""
-    specs = policy_specs(args)
+    specs = policy_specs(args, skipped)
     name = "expert" if specs[0].kind == "expert" else Path(args.ckpt).name
     out = Path(args.out) if args.out else Path("runs/eval") / f"{args.task}-{name}"
     shard = parse_shard(args.shard)
-    configs = [EvalConfig(task=args.task, policy=spec, out=str(out if len(specs) == 1 else out / spec.name),
+    alone = len(specs) + len(skipped or []) == 1  # one checkpoint: its records in OUT itself
+    configs = [EvalConfig(task=args.task, policy=spec, out=str(out if alone else out / spec.name),
                           trials=args.trials, seed=args.seed, workers=args.workers, videos=args.videos,
                           meshcat_html=args.meshcat_html, resume=args.resume, shard=shard,
                           progress=not args.quiet, time_limit=args.time_limit, batch=args.batch)
@@ -113,24 +119,41 @@ def run(args: argparse.Namespace) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
-    out, configs = eval_configs(args)
+    skipped: list[str] = []
+    out, configs = eval_configs(args, skipped)
     from lcdp.eval.evaluate import best_of, evaluate
     from lcdp.eval.workers import make_pool
+    from lcdp.policy.checkpoint import CheckpointError
 
+    for error in skipped:
+        print(f"lcdp eval: warning: skipping a checkpoint: {error}", file=sys.stderr)
     pool = make_pool(args.workers)
     summaries = []
     try:
         for config in configs:
-            summaries.append(evaluate(config, pool))
+            try:
+                summaries.append(evaluate(config, pool))
+            except CheckpointError as err:
+                if len(configs) + len(skipped) == 1:
+                    raise
+                skipped.append(str(err))  # one bad checkpoint of a run: evaluate the others
+                print(f"lcdp eval: warning: skipping a checkpoint: {err}", file=sys.stderr)
+                continue
             print(markdown_table(summaries[-1]))
     finally:
         pool.shutdown(cancel_futures=True)
-    if len(summaries) == 1:
+    if not summaries:
+        raise ValueError(f"--ckpt {args.ckpt}: no checkpoint could be evaluated ({'; '.join(skipped)})")
+    if len(summaries) == 1 and not skipped:
         final = summaries[0]
         print(f"records: {out / 'trials.jsonl'}   summary: {out / 'summary.json'}")
     else:
-        final = best_of(args.task, summaries, out)
+        final = best_of(args.task, summaries, out, skipped)
         print(f"best checkpoint: {final['best']} (task success {final['metrics']['task_success']['rate']:.3f}); "
               f"all: {out / 'summary.json'}")
     print(json.dumps(final))
+    if skipped:
+        print(f"lcdp eval: error: {len(skipped)} checkpoint(s) of {args.ckpt} were not evaluated: {'; '.join(skipped)}. "
+              "Fix or remove them and rerun with --resume (the others' records are kept)", file=sys.stderr)
+        return 2
     return 0

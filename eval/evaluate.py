@@ -1,7 +1,8 @@
 """One evaluation: many trials over worker processes, recorded as JSON lines, summarised with Wilson intervals.
 
 Output folder:
-    eval_config.json  the `EvalConfig` as run
+    eval_config.json  the `EvalConfig` as run, and its `identity` (task, seed base, time limit, policy: the
+                      checkpoint's sha256 and how it runs); `--resume` refuses records of another identity
     trials.jsonl      one record per finished trial, appended as trials finish (shards: trials-I-of-N.jsonl)
     summary.json      the metrics (SPEC §9), per mode, failure reasons
     summary.md        the same as a Markdown table
@@ -19,9 +20,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from lcdp import durable
 from lcdp.eval.config import EvalConfig
 from lcdp.eval.policies import check_policy, policy_info, policy_needs_cameras
-from lcdp.eval.records import append_record, read_records, records_path, write_summary
+from lcdp.eval.records import append_record, read_records, records_path, repair_records, write_summary
 from lcdp.eval.runner import trial_plan
 from lcdp.eval.workers import make_pool, run_trial, run_trials_lockstep
 
@@ -34,18 +36,23 @@ def evaluate(config: EvalConfig, pool=None) -> dict:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     path = records_path(out, config.shard)
-    done = read_records(path)
+    done = read_records(path, report=False)
     if done and not config.resume:
         raise ValueError(f"{path} already holds {len(done)} trial records; pass --resume to continue it "
                          "or choose another --out")
+    identity = run_identity(config)
+    if done:
+        check_same_run(config, path, len(done), identity)
     check_policy(config.policy, config.task)
+    if done:
+        done = repair_records(path)
     cameras = policy_needs_cameras(config.policy)
     i, n = config.shard
     plan = [t for t in trial_plan(get_task(config.task).modes, config.trials, config.seed) if t.index % n == i]
     planned = {t.index for t in plan}
     finished = {r["trial"] for r in done}
     todo = [t for t in plan if t.index not in finished]
-    (out / "eval_config.json").write_text(json.dumps(asdict(config), indent=2, default=str))
+    durable.write_json(out / EVAL_CONFIG, {**asdict(config), "identity": identity})
 
     own_pool = pool is None
     pool = pool or make_pool(config.workers)
@@ -69,6 +76,47 @@ def evaluate(config: EvalConfig, pool=None) -> dict:
                          shard=f"{i}/{n}" if n > 1 else None)
 
 
+EVAL_CONFIG = "eval_config.json"
+
+
+def run_identity(config: EvalConfig) -> dict:
+    """What decides a trial's record: task, seed base, time limit and the policy (for a checkpoint:
+    the sha256 of its weights and config, and how it is run). `--resume` refuses records of another."""
+    spec = config.policy
+    identity = {"task": config.task, "seed": config.seed, "time_limit": config.time_limit, "policy": spec.kind}
+    if spec.kind == "checkpoint":
+        from lcdp.policy.checkpoint import checkpoint_digest, read_checkpoint_config
+
+        stored = read_checkpoint_config(Path(spec.ckpt))[1]["policy"]
+        identity.update(checkpoint_sha256=checkpoint_digest(spec.ckpt), context=spec.context or stored["context"],
+                        n_action_steps=spec.n_action_steps or stored.get("n_action_steps"), verify=spec.verify)
+    return identity
+
+
+def check_same_run(config: EvalConfig, path: Path, n: int, identity: dict) -> None:
+    """Refuse to add to the records in `path` when they were made by another evaluation."""
+    out = Path(config.out)
+    try:
+        stored = json.loads((out / EVAL_CONFIG).read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        raise ValueError(f"--resume: {path} holds {n} records but {out / EVAL_CONFIG} is missing or unreadable, so "
+                         "what made them is unknown; choose another --out") from None
+    before = stored.get("identity")
+    if before is None:  # written before identities were recorded: compare what it holds
+        policy = stored.get("policy") or {}
+        before = {"task": stored.get("task"), "seed": stored.get("seed"), "time_limit": stored.get("time_limit"),
+                  "policy": policy.get("kind"), "ckpt": policy.get("ckpt") and str(Path(policy["ckpt"]).resolve())}
+        now = {**{key: identity.get(key) for key in before},
+               "ckpt": config.policy.ckpt and str(Path(config.policy.ckpt).resolve())}
+    else:
+        now = identity
+    differ = [f"{key} {before.get(key)!r} there, {now.get(key)!r} now" for key in sorted(set(before) | set(now))
+              if before.get(key) != now.get(key)]
+    if differ:
+        raise ValueError(f"--resume: the {n} records in {path} were made by another evaluation ({'; '.join(differ)}); "
+                         "resume with the same policy and flags, or choose another --out")
+
+
 def _submit(pool, config: EvalConfig, todo: list, cameras: bool) -> list:
     """Futures for the trials in `todo`: trials with videos or recordings one at a time, the rest of a
     checkpoint's trials in lockstep batches of `config.batch`."""
@@ -83,11 +131,11 @@ def _submit(pool, config: EvalConfig, todo: list, cameras: bool) -> list:
     return futures
 
 
-def best_of(task: str, summaries: list[dict], out: Path) -> dict:
+def best_of(task: str, summaries: list[dict], out: Path, skipped: list[str] | None = None) -> dict:
     """The evaluations of a run's checkpoints in one summary (written to OUT/summary.json), and the best
-    by task success (ties: the later name)."""
+    by task success (ties: the later name); `skipped`: why the checkpoints left out were."""
     best = max(summaries, key=lambda s: (s["metrics"]["task_success"]["rate"], s["policy"]))
     final = {"task": task, "checkpoints": summaries, "best": best["policy"], "metrics": best["metrics"],
-             "per_mode": best["per_mode"]}
-    (Path(out) / "summary.json").write_text(json.dumps(final, indent=2))
+             "per_mode": best["per_mode"], **({"skipped": skipped} if skipped else {})}
+    durable.write_json(Path(out) / "summary.json", final)
     return final

@@ -2,7 +2,8 @@
 
 Each input is an evaluation folder (all its trials*.jsonl) or one trials file; the task is read from
 the eval_config.json beside each file, and all inputs must share it. A trial recorded twice keeps the
-later input's record. OUT gets one trials.jsonl in trial order and the summary of all of it.
+later input's record; a torn last line of a trials file is left out (and reported). OUT gets one
+trials.jsonl in trial order and the summary of all of it.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ def merge(out: str | Path, inputs: list[str | Path]) -> dict:
         for file in files:
             config = file.parent / "eval_config.json"
             if config.exists():
-                file_task = json.loads(config.read_text())["task"]
+                try:
+                    file_task = json.loads(config.read_text())["task"]
+                except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as err:
+                    raise ValueError(f"{config} is corrupt ({err}); it should name the task of {file}") from None
                 if task not in (None, file_task):
                     raise ValueError(f"{file} holds {file_task!r} trials, others {task!r}")
                 task = file_task

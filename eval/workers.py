@@ -84,6 +84,9 @@ def run_trials_lockstep(task: str, spec: PolicySpec, trials: list[Trial], camera
 
 
 def _worker_init() -> None:
+    from lcdp.lifetime import die_with_parent
+
+    die_with_parent()  # a killed `lcdp eval` leaves no worker behind
     os.environ.setdefault("LP_NUM_THREADS", "1")
     import torch
 

@@ -5,6 +5,11 @@ The `latest` checkpoint also holds the full training state for `--resume`:
 `train_state.safetensors` (raw weights, EMA weights, every AdamW moment, torch RNG states) and
 `train_state.json` (step, EMA update count, optimizer hyper-parameters).
 
+Every checkpoint directory is written as a whole (`lcdp.durable.replace_dir`: a new folder, synced,
+swapped in by renames), so a kill during a save leaves the previous checkpoint or the new one and
+never deletes the only resumable state; `durable.committed(path)` reads the one standing after a
+kill, and the next save (or `--resume`) tidies up.
+
 Run layout:
     OUT/config.yaml, OUT/config.json        the run config as used
     OUT/metrics.csv                         training / validation metrics
@@ -15,9 +20,8 @@ Run layout:
 
 from __future__ import annotations
 
+import dataclasses
 import json
-import os
-import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -25,6 +29,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+from .. import durable
 from .config import ConfigError, policy_config_from_dict
 
 FORMAT = "lcdp-policy/1"
@@ -38,47 +43,43 @@ class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, not in lcdp's format, or does not fit what was asked for."""
 
 
-def _atomic_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
-
-
 def _state_for_save(sd: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu().contiguous().clone() for k, v in sd.items()}
 
 
+def _safetensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    durable.write_file(path, lambda tmp: save_file(tensors, str(tmp), metadata={"format": FORMAT}), staged=True)
+
+
 def save_checkpoint(path: Path, policy, run_config: Mapping[str, Any], step: int,
-                    metrics: Mapping[str, Any] | None = None) -> None:
-    """Write an inference checkpoint (weights of `policy`, usually the EMA copy) into directory `path`."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    save_file(_state_for_save(policy.state_dict()), str(tmp / WEIGHTS), metadata={"format": FORMAT})
-    _atomic_json(tmp / CONFIG, {
+                    metrics: Mapping[str, Any] | None = None, *, train_state: tuple | None = None) -> None:
+    """Write checkpoint directory `path` as a whole: the weights of `policy` (usually the EMA copy) and
+    its config and, with `train_state=(model, ema, optimizer)`, the state `--resume` continues from.
+    A kill at any point leaves the old checkpoint or the new one, never a mix (`durable.replace_dir`)."""
+    weights = _state_for_save(policy.state_dict())
+    config = {
         "format": FORMAT,
         "task": policy.task,
-        "policy": _asdict(policy.cfg),
+        "policy": dataclasses.asdict(policy.cfg),
         "train": dict(run_config.get("train", {})),
         "step": int(step),
         "metrics": dict(metrics or {}),
         "param_counts": policy.param_counts(),
-    })
-    if path.exists():
-        shutil.rmtree(path)
-    os.replace(tmp, path)
+    }
+    state = _train_state(*train_state, step) if train_state is not None else None
+
+    def write(folder: Path) -> None:
+        _safetensors(folder / WEIGHTS, weights)
+        durable.write_json(folder / CONFIG, config, staged=True)
+        if state is not None:
+            _safetensors(folder / STATE, state[0])
+            durable.write_json(folder / STATE_JSON, state[1], staged=True)
+
+    durable.replace_dir(Path(path), write)
 
 
-def _asdict(cfg) -> dict:
-    import dataclasses
-
-    return dataclasses.asdict(cfg)
-
-
-def save_train_state(path: Path, model, ema, optimizer: torch.optim.Optimizer, step: int) -> None:
-    """Add the resume state to checkpoint directory `path` (which save_checkpoint wrote)."""
+def _train_state(model, ema, optimizer: torch.optim.Optimizer, step: int) -> tuple[dict, dict]:
+    """The tensors (raw weights, EMA weights, AdamW moments, RNG states) and JSON of the resume state."""
     tensors: dict[str, torch.Tensor] = {}
     for k, v in model.state_dict().items():
         tensors[f"model/{k}"] = v
@@ -93,9 +94,8 @@ def save_train_state(path: Path, model, ema, optimizer: torch.optim.Optimizer, s
         for i, s in enumerate(torch.cuda.get_rng_state_all()):
             tensors[f"rng/cuda{i}"] = s
     groups = [{k: v for k, v in g.items() if k != "params"} | {"params": list(g["params"])} for g in osd["param_groups"]]
-    save_file(_state_for_save(tensors), str(Path(path) / STATE), metadata={"format": FORMAT})
-    _atomic_json(Path(path) / STATE_JSON, {"format": FORMAT, "step": int(step), "ema_updates": ema.updates,
-                                          "param_groups": groups})
+    return _state_for_save(tensors), {"format": FORMAT, "step": int(step), "ema_updates": ema.updates,
+                                      "param_groups": groups}
 
 
 def load_train_state(path: Path, model, ema, optimizer: torch.optim.Optimizer, device: torch.device) -> int:
@@ -108,15 +108,24 @@ def load_train_state(path: Path, model, ema, optimizer: torch.optim.Optimizer, d
         meta = json.loads((path / STATE_JSON).read_text())
     except (SafetensorError, OSError, json.JSONDecodeError) as err:
         raise CheckpointError(f"training state in {path} is corrupt: {err}") from None
-    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
-    ema.model.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema/")})
+    try:
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model/")})
+        ema.model.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("ema/")})
+    except RuntimeError as err:
+        first = str(err).strip().splitlines()[-1].strip()
+        raise CheckpointError(f"the training state in {path} does not fit this policy ({first}); resume with the "
+                              "run's own configuration, or train into another --out") from None
     ema.updates = int(meta["ema_updates"])
     state: dict[int, dict[str, torch.Tensor]] = {}
     for k, v in tensors.items():
         if k.startswith("opt/"):
             _, pid, name = k.split("/", 2)
             state.setdefault(int(pid), {})[name] = v.to(device) if name != "step" else v
-    optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    except (ValueError, KeyError) as err:
+        raise CheckpointError(f"the optimizer state in {path} does not fit this policy's parameters ({err}); resume "
+                              "with the run's own configuration, or train into another --out") from None
     torch.set_rng_state(tensors["rng/torch"])
     if torch.cuda.is_available():
         states = [tensors[k] for k in sorted(t for t in tensors if t.startswith("rng/cuda"))]
@@ -129,6 +138,8 @@ def load_train_state(path: Path, model, ema, optimizer: torch.optim.Optimizer, d
 def _resolve_dir(path: Path) -> Path:
     path = Path(path)
     if not path.exists():
+        path = durable.committed(path) or path  # a checkpoint a killed save was replacing
+    if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
     if path.is_file():
         if path.name in (WEIGHTS, CONFIG):
@@ -140,8 +151,9 @@ def _resolve_dir(path: Path) -> Path:
                 f"{WEIGHTS} and {CONFIG} and are never unpickled"
             )
         raise CheckpointError(f"{path} is not an lcdp checkpoint (expected a directory with {WEIGHTS} and {CONFIG})")
-    if (path / "checkpoints" / "latest").is_dir() and not (path / WEIGHTS).exists():
-        return path / "checkpoints" / "latest"  # a run directory: take its latest checkpoint
+    latest = durable.committed(path / "checkpoints" / "latest")
+    if latest is not None and not (path / WEIGHTS).exists():
+        return latest  # a run directory: take its latest checkpoint
     return path
 
 
@@ -157,6 +169,20 @@ def read_checkpoint_config(path: Path) -> tuple[Path, dict]:
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{d / CONFIG} is not an lcdp policy config (format {meta.get('format') if isinstance(meta, dict) else None!r}, expected {FORMAT!r})")
     return d, meta
+
+
+def checkpoint_digest(path: str | Path) -> str:
+    """sha256 of a checkpoint's content: its weights file and the policy and task of its config (not
+    its step or metrics), so a copy elsewhere has the same digest and a retrained one another."""
+    import hashlib
+
+    d, meta = read_checkpoint_config(Path(path))
+    digest = hashlib.sha256(json.dumps({"policy": meta.get("policy"), "task": meta.get("task")},
+                                       sort_keys=True).encode())
+    with open(d / WEIGHTS, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def load_state_dict_checked(d: Path) -> dict[str, torch.Tensor]:
@@ -233,20 +259,30 @@ def load_encoder_from(policy, ckpt_path: str | Path) -> dict:
     return meta
 
 
-def list_checkpoints(path: str | Path) -> list[Path]:
+def list_checkpoints(path: str | Path, errors: list[str] | None = None) -> list[Path]:
     """A checkpoint folder itself, or every checkpoint a training run saved (its `checkpoints/`, or a
     folder of checkpoints), by name; `latest` only when its step is not among the others'. Raises
-    FileNotFoundError when there is none, CheckpointError when one of them is not a readable checkpoint."""
+    FileNotFoundError when there is none. A checkpoint that is not readable raises CheckpointError,
+    or, when an `errors` list is given, is left out and its message appended to `errors`."""
     path = Path(path)
     if (path / WEIGHTS).exists():
         return [read_checkpoint_config(path)[0]]
     root = path / "checkpoints" if (path / "checkpoints").is_dir() else path
-    folders = sorted(p for p in root.iterdir() if (p / WEIGHTS).exists()) if root.is_dir() else []
-    steps = {p.name: read_checkpoint_config(p)[1].get("step") for p in folders}
-    found = [p for p in folders if p.name != "latest"]
-    if "latest" in steps and steps["latest"] not in {steps[p.name] for p in found}:
-        found.append(root / "latest")
-    if not found:
+    folders = sorted(p for p in root.iterdir() if (p / WEIGHTS).exists() and not durable.is_leftover(p)
+                     and p.name != "latest") if root.is_dir() else []
+    latest = durable.committed(root / "latest")
+    steps: dict[Path, Any] = {}
+    for p in folders + ([latest] if latest is not None and (latest / WEIGHTS).exists() else []):
+        try:
+            steps[p] = read_checkpoint_config(p)[1].get("step")
+        except CheckpointError as err:
+            if errors is None:
+                raise
+            errors.append(str(err))
+    found = [p for p in folders if p in steps]
+    if latest in steps and steps[latest] not in {steps[p] for p in found}:
+        found.append(latest)
+    if not found and not errors:
         raise FileNotFoundError(f"no checkpoint (a folder with {WEIGHTS} and {CONFIG}) at {path}")
     return found
 
@@ -263,6 +299,10 @@ class CheckpointKeeper:
         self.entries: dict[str, dict] = {}
         if self.index_path.is_file():
             self.entries = json.loads(self.index_path.read_text()).get("entries", {})
+
+    def forget_after(self, step: int) -> None:
+        """Drop the entries of steps after `step` (a resumed run validates them again)."""
+        self.entries = {n: e for n, e in self.entries.items() if e["step"] <= step}
 
     @staticmethod
     def name(step: int) -> str:
@@ -288,10 +328,10 @@ class CheckpointKeeper:
             save(self.root / n)
         for other, why in reasons.items():
             self.entries[other]["kept_for"] = why
-            if not why and (self.root / other).exists():
-                shutil.rmtree(self.root / other)
+            if not why:
+                durable.delete_dir(self.root / other)
         self.root.mkdir(parents=True, exist_ok=True)
-        _atomic_json(self.index_path, {"entries": self.entries})
+        durable.write_json(self.index_path, {"entries": self.entries})
         return reasons[n]
 
     def kept(self) -> list[str]:

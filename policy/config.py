@@ -31,6 +31,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import types
+import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
@@ -280,8 +282,10 @@ class TrainConfig:
             raise ConfigError(f"val_ratio must be in [0, 1), got {self.val_ratio}")
         if self.freeze_encoder and not self.encoder_from:
             raise ConfigError("--freeze-encoder needs --encoder-from CKPT (the encoder to freeze)")
-        if self.workers < 0 or self.warmup_steps < 0 or self.keep_top < 0 or self.keep_end < 0:
-            raise ConfigError("workers, warmup_steps, keep_top and keep_end must be >= 0")
+        for name in ("workers", "warmup_steps", "keep_top", "keep_end"):
+            if getattr(self, name) < 0:
+                flag = f" (--{name.replace('_', '-')})" if name in ("workers", "warmup_steps") else ""
+                raise ConfigError(f"{name}{flag} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass
@@ -317,7 +321,28 @@ class RunConfig:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"config file {path} does not exist")
-        data = yaml.safe_load(path.read_text()) or {}
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+            raise ConfigError(f"{path} is not valid YAML{where}: {getattr(err, 'problem', None) or err}; fix the file "
+                              "(RunConfig.write_yaml writes a valid one)") from None
+        except UnicodeDecodeError as err:
+            raise ConfigError(f"{path} is not a text (YAML) file: {err}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a mapping with sections 'policy' and 'train'")
+        return cls.from_dict(data, str(path))
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> "RunConfig":
+        """A run folder's config.json (what `write` wrote)."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ConfigError(f"{path} is corrupt (not JSON: {err}); restore it from the run's config.yaml "
+                              "(lcdp train --config), or train into another --out") from None
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: expected a mapping with sections 'policy' and 'train'")
         return cls.from_dict(data, str(path))
@@ -326,15 +351,20 @@ class RunConfig:
         """Write this config as one YAML file (sections policy: and train:), as `--config FILE` reads it."""
         import yaml
 
+        from .. import durable
+
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+        durable.write_text(path, yaml.safe_dump(self.to_dict(), sort_keys=False))
         return path
 
     def write(self, out_dir: Path) -> None:
-        """OUT/config.yaml and OUT/config.json (a run directory's record of the config it used)."""
+        """OUT/config.yaml and OUT/config.json (a run directory's record of the config it used), each
+        replaced whole."""
+        from .. import durable
+
         self.write_yaml(Path(out_dir) / "config.yaml")
-        (Path(out_dir) / "config.json").write_text(json.dumps(self.to_dict(), indent=2))
+        durable.write_json(Path(out_dir) / "config.json", self.to_dict())
 
 def _build(cls, values: dict, source: str):
     if not isinstance(values, dict):
@@ -343,7 +373,46 @@ def _build(cls, values: dict, source: str):
     unknown = set(values) - names
     if unknown:
         raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; known: {sorted(names)}")
-    return cls(**values)
+    hints = typing.get_type_hints(cls)
+    return cls(**{key: _typed(hints[key], value, f"{source}: {key}") for key, value in values.items()})
+
+
+def _plain(text: str) -> bool:
+    """A string that reads as a number or a boolean once its quotes are gone."""
+    if text.strip().lower() in ("true", "false", "yes", "no", "on", "off"):
+        return True
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _typed(hint, value, where: str):
+    """`value` as the field type `hint` asks for. A float field also takes a number written as a
+    string ("1e-3": PyYAML reads an unquoted 1e-3 as a string); anything else of the wrong type is an
+    error naming the key."""
+    options = [t for t in typing.get_args(hint) if t is not type(None)] if typing.get_origin(hint) in (
+        typing.Union, types.UnionType) else [hint]
+    if value is None and len(options) < len(typing.get_args(hint)):
+        return None
+    kind = options[0]
+    if typing.get_origin(kind) is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        (item,) = typing.get_args(kind)
+        return [_typed(item, v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if kind is float and isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
+    ok = {bool: (bool,), int: (int,), float: (int, float)}.get(kind)
+    if ok is not None and (not isinstance(value, ok) or (kind is not bool and isinstance(value, bool))):
+        quoted = " (a quoted string: remove the quotes)" if isinstance(value, str) and _plain(value) else ""
+        wanted = {int: "an integer", float: "a number", bool: "true or false"}[kind]
+        raise ConfigError(f"{where}: expected {wanted}, got {value!r}{quoted}")
+    return float(value) if kind is float else value
 
 
 def policy_config_from_dict(d: dict, source: str = "checkpoint") -> PolicyConfig:

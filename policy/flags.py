@@ -13,7 +13,6 @@ The options that are not config fields are written out below: --config, --resume
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import typing
 from dataclasses import MISSING, Field, fields
@@ -75,7 +74,7 @@ def build_config(args: argparse.Namespace) -> RunConfig:
     resolved and validated (a context over MAX_CONTEXT is refused here, before any data is read)."""
     cfg = RunConfig.from_yaml(args.config) if getattr(args, "config", None) else RunConfig()
     if getattr(args, "resume", False) and getattr(args, "out", None) and (Path(args.out) / "config.json").is_file():
-        cfg = RunConfig.from_dict(json.loads((Path(args.out) / "config.json").read_text()), f"{args.out}/config.json")
+        cfg = RunConfig.from_json(Path(args.out) / "config.json")
     for section, f in flag_fields():
         value = getattr(args, f.name, None)
         if value is not None:

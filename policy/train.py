@@ -37,6 +37,7 @@ import torch
 from .checkpoint import CheckpointError
 from .config import ConfigError, RunConfig
 from .flags import add_arguments, build_config
+from .resume import check_resume, run_state, tidy, trim_metrics
 
 __all__ = ["add_arguments", "build_config", "dry_run", "run", "train", "train_from_argv"]
 
@@ -87,9 +88,11 @@ def _device(name: str, local_rank: int) -> torch.device:
 class MetricsLog:
     FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "samples_per_s", "elapsed_s"]
 
-    def __init__(self, path: Path, resume: bool):
+    def __init__(self, path: Path, resume: bool, start: int = 0):
         self.path = path
         new = not (resume and path.is_file())
+        if not new:
+            trim_metrics(path, start)
         self.f = open(path, "w" if new else "a", newline="")
         self.w = csv.DictWriter(self.f, fieldnames=self.FIELDS)
         if new:
@@ -199,10 +202,15 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     task = task_spec_from_attrs(ds.attrs)
     out = Path(tc.out)
     latest = out / "checkpoints" / "latest"
-    if tc.resume and not latest.is_dir():
-        raise ConfigError(f"--resume: {out} has no checkpoints/latest to resume from")
-    if not tc.resume and latest.is_dir():
-        raise ConfigError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    if main:
+        tidy(out)
+    if world > 1:
+        dist.barrier()
+    resume_from = run_state(out, tc.resume, say)
+    if resume_from is not None:
+        check_resume(resume_from, cfg, task, out)
+    if world > 1:
+        dist.barrier()  # every rank has looked at OUT before rank 0 writes into it
 
     torch.manual_seed(tc.seed)
     policy = DiffusionPolicy(pc, task)
@@ -236,9 +244,9 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     params = [p for p in policy.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
     start = 0
-    if tc.resume:
-        start = ck.load_train_state(latest, policy, ema, opt, device)
-        say(f"resumed from {latest} at step {start}")
+    if resume_from is not None:
+        start = ck.load_train_state(resume_from, policy, ema, opt, device)
+        say(f"resumed from {resume_from} at step {start}")
     if main:
         cfg.write(out)
     model = policy
@@ -254,7 +262,9 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     vb = max(1, min(tc.batch_size, n_val))
     val_specs = [val_src.draw(vrng, min(vb, n_val - i), pc.context, random_crop=False) for i in range(0, n_val, vb)]
     keeper = ck.CheckpointKeeper(out / "checkpoints", tc.keep_top, end_steps(tc.steps, tc.keep_end)) if main else None
-    metrics = MetricsLog(out / "metrics.csv", tc.resume) if main else None
+    if keeper is not None:
+        keeper.forget_after(start)
+    metrics = MetricsLog(out / "metrics.csv", tc.resume, start) if main else None
     run_dict = cfg.to_dict()
     random_crop = not frozen
 
@@ -322,8 +332,7 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
                 kept = keeper.consider(done, vm, lambda p: ck.save_checkpoint(p, ema.model, run_dict, done, vm))
                 say(f"step {done}: loss {loss_val:.4f} val_loss {vm['val_loss']:.4f} "
                     f"action_mse {vm.get('action_mse', float('nan')):.4f}{' kept: ' + ','.join(kept) if kept else ''}")
-            ck.save_checkpoint(latest, ema.model, run_dict, done, summary)
-            ck.save_train_state(latest, policy, ema, opt, done)
+            ck.save_checkpoint(latest, ema.model, run_dict, done, summary, train_state=(policy, ema, opt))
     bar.close()
     if pool is not None:
         pool.shutdown(wait=True, cancel_futures=True)

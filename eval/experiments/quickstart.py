@@ -81,6 +81,8 @@ def quickstart_config(args: argparse.Namespace) -> SweepConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
     started = time.time()
     out = Path(args.out)
     config = quickstart_config(args)

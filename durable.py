@@ -1,0 +1,169 @@
+"""Writes that a kill (or a power cut) cannot leave half done: whole files and whole directories.
+
+A file is written beside its target, synced and renamed over it (`write_text`, `write_json`). A
+directory (a checkpoint: weights, config and training state together) is written whole as
+`PATH.saving`, synced, and swapped in by `replace_dir`. POSIX cannot rename a directory over a
+non-empty one, so the old one is first renamed aside:
+
+    1. PATH.saving  filled, every file and the folder synced        PATH is untouched
+    2. PATH  -> PATH.replaced                                       PATH absent, the old one aside
+    3. PATH.saving -> PATH                                          PATH new, the old one aside
+    4. PATH.replaced removed
+
+After a kill at any point, `committed(PATH)` is a whole directory: PATH itself, or during 2-3 the old
+one aside; `recover(PATH)` (the next save does it) puts that back and drops what a kill left over.
+A directory that is being deleted is renamed to `PATH.deleting` first, so it never looks whole.
+
+Fault injection for the tests: with `LCDP_FAULT_AT_WRITE=K` in the environment the process ends
+(`os._exit(FAULT_EXIT)`, no clean-up, like a SIGKILL) just before the K-th filesystem write step
+that this module makes while the variable is set.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+SAVING, REPLACED, DELETING = ".saving", ".replaced", ".deleting"
+SUFFIXES = (SAVING, REPLACED, DELETING)
+FAULT_ENV = "LCDP_FAULT_AT_WRITE"
+FAULT_EXIT = 86
+
+_steps = 0  # write steps made while FAULT_ENV is set
+
+
+def step(what: str) -> None:
+    """One filesystem write step is about to happen (the fault-injection point)."""
+    global _steps
+    target = os.environ.get(FAULT_ENV)
+    if target:
+        _steps += 1
+        if _steps == int(target):
+            os.write(2, f"fault injection: killed before write step {_steps} ({what})\n".encode())
+            os._exit(FAULT_EXIT)
+
+
+def fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_dir(path: Path) -> None:
+    """Make the entries of a directory (creations, renames) durable."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return  # platforms without directory handles
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def write_file(path: Path, write: Callable[[Path], None], *, staged: bool = False) -> None:
+    """`write(tmp)` writes the content to a temporary path, which is synced and renamed to `path`.
+    `staged=True`: `path` lies in a folder `replace_dir` is filling (no reader sees it before the
+    swap), so it is written in place and synced."""
+    path = Path(path)
+    tmp = path if staged else path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    step(f"write {path.name}")
+    write(tmp)
+    fsync_file(tmp)
+    if not staged:
+        os.replace(tmp, path)
+        fsync_dir(path.parent)
+
+
+def write_text(path: Path, text: str, *, staged: bool = False) -> None:
+    write_file(path, lambda tmp: tmp.write_text(text), staged=staged)
+
+
+def write_json(path: Path, data: Any, *, staged: bool = False) -> None:
+    write_text(path, json.dumps(data, indent=2, default=str), staged=staged)
+
+
+def _sibling(path: Path, suffix: str) -> Path:
+    return path.with_name(path.name + suffix)
+
+
+def is_leftover(path: Path) -> bool:
+    """A name `replace_dir` / `delete_dir` uses for a directory in flight (never a checkpoint itself)."""
+    return Path(path).name.endswith(SUFFIXES)
+
+
+def committed(path: Path) -> Path | None:
+    """The whole directory standing for `path` after any kill: `path`, the old one a save had moved
+    aside, or None (never saved). Reads only."""
+    path = Path(path)
+    if path.is_dir():
+        return path
+    aside = _sibling(path, REPLACED)
+    return aside if aside.is_dir() else None
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir():
+        step(f"remove {path.name}")
+        shutil.rmtree(path)
+
+
+def recover(path: Path) -> None:
+    """Finish what a killed save or delete of `path` left: the old directory back in place when the
+    new one never arrived, leftovers removed."""
+    path = Path(path)
+    aside = _sibling(path, REPLACED)
+    if not path.exists() and aside.is_dir():
+        step(f"restore {path.name}")
+        os.replace(aside, path)
+        fsync_dir(path.parent)
+    for suffix in SUFFIXES:
+        _remove(_sibling(path, suffix))
+
+
+def recover_all(folder: Path) -> None:
+    """`recover` every directory in `folder` that a killed save or delete left in flight."""
+    folder = Path(folder)
+    if folder.is_dir():
+        for entry in sorted(folder.iterdir()):
+            for suffix in SUFFIXES:
+                if entry.name.endswith(suffix):
+                    recover(entry.with_name(entry.name[: -len(suffix)]))
+
+
+def replace_dir(path: Path, write: Callable[[Path], None]) -> None:
+    """Write directory `path` as a whole: `write(staging)` fills a fresh staging folder (with
+    `write_file(..., staged=True)` for each file); then the swap described in the module docstring."""
+    path = Path(path)
+    recover(path)
+    staging, aside = _sibling(path, SAVING), _sibling(path, REPLACED)
+    step(f"create {staging.name}")
+    staging.mkdir(parents=True)
+    write(staging)
+    fsync_dir(staging)
+    if path.exists():
+        step(f"move {path.name} aside")
+        os.replace(path, aside)
+        fsync_dir(path.parent)
+    step(f"rename {staging.name} in")
+    os.replace(staging, path)
+    fsync_dir(path.parent)
+    _remove(aside)
+
+
+def delete_dir(path: Path) -> None:
+    """Remove directory `path` so that no reader ever sees it half deleted."""
+    path = Path(path)
+    if path.is_dir():
+        gone = _sibling(path, DELETING)
+        step(f"move {path.name} to delete")
+        os.replace(path, gone)
+        fsync_dir(path.parent)
+        _remove(gone)
