@@ -340,7 +340,7 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
         metrics.close()
     if world > 1:
         dist.barrier()
-    summary.update({"step": last, "loss": loss_val, "out": str(out), "seconds": time.time() - t0,
+    summary.update({"step": last, "start": start, "loss": loss_val, "out": str(out), "seconds": time.time() - t0,
                     **policy.param_counts()})
     if main:
         summary["kept"] = keeper.kept()

@@ -14,9 +14,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from lcdp import durable
 from lcdp.policy.config import ConfigError
-from lcdp.policy.resume import RUN_FILES
 from lcdp.policy.synthetic import make_dataset
 from lcdp.policy.train import train_from_argv
 
@@ -60,7 +58,8 @@ def _run(out) -> dict:
     ck = out / "checkpoints"
     state = {k: v for k, v in load_file(str(ck / "latest" / "train_state.safetensors")).items()
              if k.startswith(("model/", "ema/", "opt/"))}
-    kept = {p.name: load_file(str(p / "model.safetensors")) for p in sorted(ck.iterdir()) if p.name.startswith("step_") and not durable.is_leftover(p)}
+    kept = {p.name: load_file(str(p / "model.safetensors")) for p in sorted(ck.iterdir())
+            if p.name.startswith("step_") and "." not in p.name}
     rows = [line.split(",") for line in (out / "metrics.csv").read_text().splitlines()]
     header = rows[0]
     metrics = [{k: v for k, v in zip(header, row) if k not in TIMING} for row in rows[1:]]
@@ -82,10 +81,13 @@ def _same(a: dict, b: dict) -> None:
 
 
 def test_a_kill_at_every_write_step_of_a_save_resumes_to_the_same_weights(dataset, tmp_path):
+    from lcdp import durable
+    from lcdp.policy.resume import RUN_FILES
+
     reference = tmp_path / "reference"
     train_from_argv(_args(dataset, reference))
     want = _run(reference)
-    k, killed = 0, 0
+    k, killed, starts = 0, 0, []
     while True:
         k += 1
         out = tmp_path / f"k{k}"
@@ -97,15 +99,18 @@ def test_a_kill_at_every_write_step_of_a_save_resumes_to_the_same_weights(datase
         if any((out / name).exists() for name in RUN_FILES):
             with pytest.raises(ConfigError, match="already holds a run.*--resume"):
                 train_from_argv(_args(dataset, out))  # never silently back to step 0
-            train_from_argv(_args(dataset, out, "--resume"))
+            starts.append(train_from_argv(_args(dataset, out, "--resume"))["start"])
         else:  # killed before the run wrote anything: a plain rerun is the way on
             with pytest.raises(ConfigError, match="holds no run"):
                 train_from_argv(_args(dataset, out, "--resume"))
-            train_from_argv(_args(dataset, out))
+            starts.append(train_from_argv(_args(dataset, out))["start"])
+        # a later kill never loses more: the step resumed from never goes back
+        assert starts == sorted(starts), (k, starts)
         _same(_run(out), want)
         leftovers = [p.name for p in (out / "checkpoints").iterdir() if durable.is_leftover(p)]
         assert not leftovers, (k, leftovers)
     assert killed >= 20  # two validations, each saving a kept checkpoint, the index and `latest`
+    assert starts[0] == 0 and starts[-1] == 2  # from killed in the first save to killed after the last
 
 
 # ---- bad input on --resume and in config files: one line, exit 2 -----------------------------------
