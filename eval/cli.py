@@ -153,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
               f"all: {out / 'summary.json'}")
     print(json.dumps(final))
     if skipped:
-        print(f"lcdp eval: error: {len(skipped)} checkpoint(s) of {args.ckpt} were not evaluated: {'; '.join(skipped)}. "
-              "Fix or remove them and rerun with --resume (the others' records are kept)", file=sys.stderr)
+        print(f"lcdp eval: error: {len(skipped)} checkpoint(s) of {args.ckpt} were not evaluated: "
+              f"{'; '.join(skipped)}. Fix or remove them and rerun with --resume (the others' records are kept)",
+              file=sys.stderr)
         return 2
     return 0

@@ -99,7 +99,7 @@ def _train_state(model, ema, optimizer: torch.optim.Optimizer, step: int) -> tup
 
 
 def load_train_state(path: Path, model, ema, optimizer: torch.optim.Optimizer, device: torch.device) -> int:
-    """Restore what save_train_state wrote; returns the step to continue from."""
+    """Restore the training state save_checkpoint(..., train_state=...) wrote; returns the step to continue from."""
     path = Path(path)
     if not (path / STATE).is_file() or not (path / STATE_JSON).is_file():
         raise CheckpointError(f"{path} holds no resumable training state ({STATE} + {STATE_JSON})")

@@ -32,12 +32,17 @@ def tidy(out: Path) -> None:
     durable.recover_all(Path(out) / "checkpoints")
 
 
+def run_files(out: Path) -> list[str]:
+    """What of a run `out` holds: empty when no training has started there (what decides --resume)."""
+    return [name for name in RUN_FILES if (Path(out) / name).exists()]
+
+
 def run_state(out: Path, resume: bool, say) -> Path | None:
     """The checkpoint directory to resume from (None: start at step 0); refuses an existing run
     without --resume and --resume without a run."""
     out = Path(out)
     latest = durable.committed(out / "checkpoints" / "latest")
-    started = [name for name in RUN_FILES if (out / name).exists()]
+    started = run_files(out)
     if not resume and started:
         raise ConfigError(f"--out {out} already holds a run (its {', '.join(started)}); pass --resume to continue "
                           "it or choose another --out")
@@ -51,8 +56,8 @@ def run_state(out: Path, resume: bool, say) -> Path | None:
 def _flag(name: str) -> str:
     from .flags import flag_name
 
-    field = {f.name: f for f in dataclasses.fields(PolicyConfig)}[name]
-    return flag_name(field) if field.metadata.get("flag") else f"policy.{name} (--config)"
+    field = {f.name: f for f in dataclasses.fields(PolicyConfig)}.get(name)
+    return flag_name(field) if field is not None and field.metadata.get("flag") else f"policy.{name} (--config)"
 
 
 def _jsonable(value):
@@ -82,7 +87,7 @@ def check_resume(state_dir: Path, cfg: RunConfig, task: dict, out: Path) -> None
     except (json.JSONDecodeError, UnicodeDecodeError):
         written = {}
     changed = []
-    for key in sorted(set(asked) | set(stored)):
+    for key in sorted(stored):  # a field newer than the run is not compared
         if asked.get(key) != stored.get(key):
             source = f"{run_json} has {key}: {written[key]!r}" if key in written and written[key] != stored.get(key) \
                 else f"{_flag(key)} {asked.get(key)!r}"
@@ -107,7 +112,8 @@ def trim_metrics(path: Path, step: int) -> None:
         return
     if not text.endswith("\n"):
         rows.pop()  # a row cut off by a kill
-    kept = rows[:1] + [r for r in rows[1:] if len(r) == len(rows[0]) and (_step_of(r) if _step_of(r) is not None else step + 1) <= step]
+    kept = rows[:1] + [r for r in rows[1:] if len(r) == len(rows[0]) and _step_of(r) is not None
+                       and _step_of(r) <= step]
     if len(kept) != len(rows) or not text.endswith("\n"):
         buf = io.StringIO()
         csv.writer(buf, lineterminator="\r\n").writerows(kept)
