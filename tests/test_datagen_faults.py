@@ -26,29 +26,36 @@ def test_bad_flags_are_refused_before_anything_is_created(tmp_path, capsys, flag
     assert not out.exists()
 
 
-def test_an_out_that_cannot_hold_the_dataset_is_refused(tmp_path, capsys):
+def test_an_out_that_is_a_file_is_refused(tmp_path, capsys):
     a_file = tmp_path / "notes.txt"
     a_file.write_text("keep me")
     code, err = _datagen(capsys, "--out", a_file, "--no-images")
     assert code == 2 and f"--out {a_file} is a file" in err[-1], err
     assert a_file.read_text() == "keep me"
 
+
+def test_an_empty_read_only_out_is_refused_not_replaced(tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
     empty.chmod(0o555)
-    parent = tmp_path / "locked"
-    parent.mkdir()
-    parent.chmod(0o555)
     try:
         code, err = _datagen(capsys, "--out", empty, "--no-images")
         assert code == 2 and f"--out {empty} is not writable" in err[-1], err
         assert empty.is_dir() and stat.S_IMODE(empty.stat().st_mode) == 0o555 and not list(empty.iterdir())
+    finally:
+        empty.chmod(0o755)
+
+
+def test_an_out_in_a_read_only_folder_is_refused_naming_out(tmp_path, capsys):
+    parent = tmp_path / "locked"
+    parent.mkdir()
+    parent.chmod(0o555)
+    try:
         inside = parent / "d.zarr"
         code, err = _datagen(capsys, "--out", inside, "--no-images")
         assert code == 2 and f"--out {inside}" in err[-1] and "creating" not in err[-1], err
         assert not list(parent.iterdir())
     finally:
-        empty.chmod(0o755)
         parent.chmod(0o755)
 
 
@@ -58,3 +65,16 @@ def test_images_or_not_must_match_the_existing_dataset(tmp_path, capsys, images)
     code, err = _datagen(capsys, "--out", out, "--n", "4", *(["--no-images"] if images else []))  # the opposite
     assert code == 2 and "--no-images" in err[-1] and str(out) in err[-1], err
     assert Dataset(out).n_episodes == 2
+
+
+@pytest.mark.parametrize("command", [
+    ["datagen", "push-return", "--no-images", "--workers", "-2"],
+    ["eval", "push-return", "--policy", "expert", "--workers", "-2"],
+    ["quickstart", "--workers", "0"],
+    ["train", "--dry-run", "--task", "push-return", "--workers", "-1"],
+])
+def test_every_workers_flag_refuses_a_count_below_its_least(tmp_path, capsys, command):
+    code = lcdp_main([*command, "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "--workers" in err[-1] and "Traceback" not in "\n".join(err), err
+    assert not (tmp_path / "out").exists()
