@@ -142,6 +142,8 @@ def measured_gap(path: Path, key: str) -> int | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
     started = time.time()
     quickstart = configure(args)
     sweep = quickstart.sweep

@@ -303,11 +303,13 @@ def run_logged(cmd: list[str], log: Path) -> None:
 
 
 def train_cell(config: SweepConfig, cell: Cell) -> None:
-    """`lcdp train` of one cell (continuing its latest checkpoint if one exists), logged in its folder."""
+    """`lcdp train` of one cell (continuing the run if one was started there), logged in its folder."""
+    from lcdp.policy.resume import run_files
+
     folder = cell_folder(config, cell)
     write_train_config(config, cell)
     cmd = train_command(config, cell)
-    if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
+    if run_files(folder / "train"):
         cmd.append("--resume")
     run_logged(cmd, folder / "log.txt")
 
