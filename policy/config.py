@@ -252,8 +252,14 @@ class TrainConfig:
     sprinkle_p: float = knob(0.8, "random-sprinkle probability of T_o", flag=True)
     val_ratio: float = knob(0.1, "fraction of episodes held out for validation", flag=True)
     val_every: int = knob(500, "validate and checkpoint every K steps", flag=True)
-    val_windows: int = knob(256, "windows for the validation (denoising) loss", flag=True)
-    action_val_windows: int = knob(32, "windows sampled with DDIM for the action-matching error", flag=True)
+    val_windows: int = knob(256, "windows for the validation (denoising) loss (at most; see --val-share)", flag=True)
+    action_val_windows: int = knob(32, "windows sampled with DDIM for the action-matching error (at most; see "
+                                       "--val-share)", flag=True)
+    val_share: float = knob(0.1, "bound on the validation's cost: val_windows and action_val_windows are scaled down "
+                                 "(never up; to at least 16 and 1) so that all validations of the run together cost "
+                                 "at most this share of the training compute, counting a training window as 3 "
+                                 "forward passes, a validation window as 1 and an action-matching window as "
+                                 "num_inference_steps; 0: no bound", flag=True)
     keep_top: int = knob(5, "checkpoints kept for the best validation loss (and as many for action error)")
     keep_end: int = knob(3, "checkpoints kept at the end of the run, 5% of the run apart")
     log_every: int = knob(10, "write a metrics row every K steps", flag=True)
@@ -276,6 +282,8 @@ class TrainConfig:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
         if not 0.0 <= self.sprinkle_p <= 1.0:
             raise ConfigError(f"sprinkle_p must be in [0, 1], got {self.sprinkle_p}")
+        if self.val_share < 0:
+            raise ConfigError(f"val_share must be >= 0, got {self.val_share}")
         if not 0.0 <= self.val_ratio < 1.0:
             raise ConfigError(f"val_ratio must be in [0, 1), got {self.val_ratio}")
         if self.freeze_encoder and not self.encoder_from:

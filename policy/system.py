@@ -3,23 +3,29 @@
 Ports: inputs `overhead_image`, `wrist_image` (ImageRgba8U) and `proprio` for image policies, or
 `state` and `proprio` for state policies; output `action`.
 
-All mutable state lives in the context (discrete state), updated by one periodic event at the
-policy rate:
-  ring     the last up-to-MAX_CONTEXT (92) per-frame embeddings; each incoming frame is encoded once
+All mutable state lives in the context, updated by one periodic event at the policy rate:
+  ring     the last up-to-MAX_CONTEXT (92) per-frame embeddings (discrete state)
   count    frames seen this episode (the ring's write position is count mod 92)
+  pending  the frames read since the last replan that the next window may still need, not yet
+           encoded (abstract state: at most min(T_o, n_action_steps) - 1 frames)
   queue    the actions of the current chunk still to execute, and how many were taken
   executed the actions actually executed (for past-token verification)
   action   the action being output
   trial    noise seed and replan counter, so sampling is reproducible per trial
-At each tick the new frame is encoded and pushed; every `n_action_steps` ticks the denoiser gets the
-last m embeddings (m = the run's context; the frames and the chunk are `policy.cfg.window(m)`, and at
-an episode start the oldest frame is repeated by the padding rule training uses) and its chunk
-refills the queue. A 13-wide action leaves with its rotation projected onto the nearest rotation
-matrix.
+Each tick reads the new frame. Every `n_action_steps` ticks the system replans: it encodes, in one
+batched `encode_frame` call, the frames inside the window that are not yet in the ring (the pending
+ones and the new one: min(T_o, frames since the last replan) of them; older pending frames can never
+enter a window again and are dropped unencoded), writes their embeddings into the ring, and gives the
+denoiser the last m embeddings (m = the run's context; the frames and the chunk are
+`policy.cfg.window(m)`, and at an episode start the oldest frame is repeated by the padding rule
+training uses). So every frame a window holds is encoded exactly once, and the window equals a
+re-encoding of its frames from scratch (up to float rounding between batch sizes). A 13-wide action
+leaves with its rotation projected onto the nearest rotation matrix.
 
 Seams for tests and tools: `on_frame(frame)` (a constructor argument, or the attribute of that name)
-is called with every frame dict the system reads from its input ports, just before it is encoded;
-`choose_chunk(chunks, executed)` is past-token verification's choice among sampled chunks.
+is called with every frame dict the system reads from its input ports, once per tick, when it is
+read; `choose_chunk(chunks, executed)` is past-token verification's choice among sampled chunks;
+`encoded_frames` counts the frames this process encoded.
 
 Batched evaluation (`eval/runner.py`, many closed loops in lockstep) asks each system, before the
 tick, for the denoiser input it is about to need (`pending_request`), samples all of them in one
@@ -41,6 +47,12 @@ from ..envs.geometry import project_rotation
 from .config import MAX_CONTEXT
 
 
+def frames_per_replan(context: int, n_action_steps: int) -> int:
+    """Frames the ring encodes at a replanning once an episode is under way: those of the window not
+    yet in the ring, min(T_o, frames since the last replanning), in one batched call."""
+    return min(int(context), int(n_action_steps))
+
+
 def project_action_rotation(action: np.ndarray) -> np.ndarray:
     """For 13-wide actions (xyz, row-major rotation, gripper), make the rotation part the nearest rotation."""
     if action.shape[-1] != 13:
@@ -56,8 +68,8 @@ class DiffusionPolicySystem(LeafSystem):
     context         the frames the denoiser gets (default: the checkpoint's T_o; within its trained range)
     verify          K > 1: past-token verification, K chunks sampled per replan, `choose_chunk` keeps one
     on_frame        optional callable(frame: dict[str, np.ndarray]) -> None, called with every frame
-                    read from the input ports (images H x W x 3 uint8, vectors float32), just before it
-                    is encoded: once per tick. The attribute `on_frame` may also be set afterwards.
+                    read from the input ports (images H x W x 3 uint8, vectors float32), once per tick,
+                    as it is read. The attribute `on_frame` may also be set afterwards.
     """
 
     def __init__(self, policy, *, period: float = 0.1, context: int | None = None,
@@ -86,7 +98,9 @@ class DiffusionPolicySystem(LeafSystem):
         self.frame_dim = int(policy.frame_dim)
         self.action_dim = int(policy.action_dim)
         self.obs_keys = list(policy.obs_keys())
-        self.encoded_frames = 0  # diagnostics only (counts encoder calls in this process)
+        self.encoded_frames = 0  # diagnostics only (frames encoded in this process)
+        # frames kept unencoded between replans: the next window holds the newest m, the new one included
+        self._keep = frames_per_replan(self.context_length, self.n_action_steps) - 1
         self._supplied = None  # what pending_request prepared for the next tick (batched evaluation)
 
         self._inputs = {}
@@ -99,6 +113,7 @@ class DiffusionPolicySystem(LeafSystem):
         a = self.action_dim
         self._ring = self.DeclareDiscreteState(MAX_CONTEXT * self.frame_dim)
         self._count = self.DeclareDiscreteState(1)
+        self._pending = self.DeclareAbstractState(AbstractValue.Make(()))  # ((index, frame), ...) oldest first
         self._queue = self.DeclareDiscreteState(self.n_action_steps * a + 1)  # actions, then #taken
         self._executed = self.DeclareDiscreteState(MAX_CONTEXT * a)
         self._action = self.DeclareDiscreteState(a)
@@ -111,6 +126,7 @@ class DiffusionPolicySystem(LeafSystem):
         """Fresh episode: empty buffers, noise seeded by `seed`; hold `initial_action` until the first tick."""
         self._supplied = None
         context.get_mutable_discrete_state(self._count).SetFromVector([0.0])
+        context.get_mutable_abstract_state(self._pending).set_value(())
         queue = np.zeros(self.n_action_steps * self.action_dim + 1)
         queue[-1] = self.n_action_steps  # empty: replan at the first tick
         context.get_mutable_discrete_state(self._queue).SetFromVector(queue)
@@ -137,26 +153,42 @@ class DiffusionPolicySystem(LeafSystem):
     def _generator(self, seed: int, replan: int) -> torch.Generator:
         return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(replan)) % (2**63))
 
-    def _encode(self, context) -> np.ndarray:
-        self.encoded_frames += 1
-        return self.policy.encode_frame(self._read_frame(context)).detach().cpu().numpy().reshape(-1)
+    def _replans(self, context) -> bool:
+        """Whether the next tick samples a new chunk (the queue is used up)."""
+        return int(context.get_discrete_state(self._queue).get_value()[-1]) >= self.n_action_steps
+
+    def _to_encode(self, context, frame: dict) -> list[tuple[int, dict]]:
+        """(index, frame) of the frames a replan at this tick must encode: those of the window
+        (the newest m) among the pending ones and the new `frame`."""
+        count = self.frames_seen(context)
+        pending = context.get_abstract_state(self._pending).get_value()
+        first = max(0, count + 1 - self.context_length)
+        return [(i, f) for i, f in (*pending, (count, frame)) if i >= first]
+
+    def _encode(self, frames: list[tuple[int, dict]]) -> tuple[np.ndarray, np.ndarray]:
+        """Ring slots and embeddings (k x frame_dim) of `frames`, encoded in one batched call."""
+        batch = {key: np.stack([f[key] for _, f in frames]) for key in self.obs_keys}
+        self.encoded_frames += len(frames)
+        embeddings = self.policy.encode_frame(batch).detach().cpu().numpy().reshape(len(frames), self.frame_dim)
+        return np.array([i % MAX_CONTEXT for i, _ in frames]), embeddings
+
+    def _write(self, ring: np.ndarray, slots: np.ndarray, embeddings: np.ndarray) -> None:
+        ring.reshape(MAX_CONTEXT, self.frame_dim)[slots] = embeddings
 
     def pending_request(self, context) -> dict | None:
-        """What the next tick will sample, if it replans: window (m x D), its initial noise, and the frame's
-        embedding. None when the next tick only takes a queued action (or samples K chunks to verify)."""
-        queue = context.get_discrete_state(self._queue).get_value()
-        if self.verify > 1 or int(queue[-1]) < self.n_action_steps:
+        """What the next tick will sample, if it replans: window (m x D) and its initial noise. None when
+        the next tick only takes a queued action (or samples K chunks to verify)."""
+        if self.verify > 1 or not self._replans(context):
             return None
         count = self.frames_seen(context)
-        embedding = self._encode(context)
+        slots, embeddings = self._encode(self._to_encode(context, self._read_frame(context)))
         ring = context.get_discrete_state(self._ring).get_value().copy()
-        slot = count % MAX_CONTEXT
-        ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
+        self._write(ring, slots, embeddings)
         window = self._window_from(ring, count + 1)
         trial = context.get_discrete_state(self._trial).get_value()
         shape = (self.window.chunk_length, self.action_dim)
         noise = torch.randn(shape, generator=self._generator(int(trial[0]), int(trial[1])))
-        self._supplied = {"count": count, "embedding": embedding}
+        self._supplied = {"count": count, "slots": slots, "embeddings": embeddings}
         return {"window": window, "noise": noise}
 
     def supply(self, chunk: np.ndarray) -> None:
@@ -170,16 +202,25 @@ class DiffusionPolicySystem(LeafSystem):
         self._supplied = None
         if supplied is not None and supplied["count"] != count:
             supplied = None
-        embedding = supplied["embedding"] if supplied is not None else self._encode(context)
+        replan = self._replans(context)
         ring = state.get_mutable_discrete_state(self._ring).get_mutable_value()
-        slot = count % MAX_CONTEXT
-        ring[slot * self.frame_dim : (slot + 1) * self.frame_dim] = embedding
+        pending = state.get_mutable_abstract_state(self._pending)
+        if supplied is not None:
+            self._write(ring, supplied["slots"], supplied["embeddings"])
+            pending.set_value(())
+        else:
+            frame = self._read_frame(context)
+            if replan:
+                self._write(ring, *self._encode(self._to_encode(context, frame)))
+                pending.set_value(())
+            elif self._keep > 0:
+                pending.set_value((*context.get_abstract_state(self._pending).get_value(), (count, frame))[-self._keep:])
         count += 1
         state.get_mutable_discrete_state(self._count).SetFromVector([float(count)])
 
         queue = state.get_mutable_discrete_state(self._queue).get_mutable_value()
         trial = state.get_mutable_discrete_state(self._trial).get_mutable_value()
-        if int(queue[-1]) >= self.n_action_steps:
+        if replan:
             if supplied is not None and "chunk" in supplied:
                 chunk = supplied["chunk"]
             else:

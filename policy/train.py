@@ -125,8 +125,25 @@ def _draw_noise(seed, step, rank, shape, n_timesteps):
     return noise, t
 
 
+def validation_windows(tc, num_inference_steps: int, available: int) -> tuple[int, int]:
+    """(loss windows, action-matching windows) per validation: the configured counts, scaled down so that
+    the run's validations cost at most `val_share` of its training compute (TrainConfig.val_share), and
+    no more windows than the validation episodes hold. A function of the config alone, so the same
+    fixed windows are drawn on every validation and on `--resume`."""
+    loss, action = min(tc.val_windows, max(1, available)), tc.action_val_windows
+    count = len({s for s in range(tc.val_every, tc.steps + 1, tc.val_every)} | {tc.steps}
+                | end_steps(tc.steps, tc.keep_end))
+    cost = count * (loss + action * num_inference_steps)
+    budget = tc.val_share * 3 * tc.steps * tc.batch_size
+    if tc.val_share > 0 and cost > budget:
+        scale = budget / cost
+        loss = min(loss, max(16, int(loss * scale)))
+        action = min(action, max(1, int(action * scale)))
+    return loss, min(action, loss)
+
+
 @torch.no_grad()
-def validate(model, src, cfg: RunConfig, device, val_specs) -> dict:
+def validate(model, src, cfg: RunConfig, device, val_specs, n_action: int | None = None) -> dict:
     """Denoising loss on fixed windows/noise, and DDIM action-matching MSE (normalised units)."""
     from .data import to_torch
 
@@ -139,7 +156,7 @@ def validate(model, src, cfg: RunConfig, device, val_specs) -> dict:
         losses.append(float(model.compute_loss(batch, noise.to(device), t.to(device))))
         weights.append(len(spec["idx"]))
     out = {"val_loss": float(np.average(losses, weights=weights))}
-    n_act = cfg.train.action_val_windows
+    n_act = cfg.train.action_val_windows if n_action is None else n_action
     if n_act > 0:
         errs = []
         done = 0
@@ -250,7 +267,10 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     schedule = HistorySchedule(tc.history, pc.context, pc.min_context, tc.steps, tc.sprinkle_p)
     per_rank = tc.batch_size // world
     vrng = step_rng(tc.seed, 0, STREAM_VAL)
-    n_val = min(tc.val_windows, max(1, len(val_src)))
+    n_val, n_action = validation_windows(tc, pc.num_inference_steps, len(val_src))
+    if (n_val, n_action) != (min(tc.val_windows, max(1, len(val_src))), tc.action_val_windows):
+        say(f"validation: {n_val} windows for the loss and {n_action} for the action error (bounded to "
+            f"{tc.val_share:g} of the training compute by --val-share)")
     vb = max(1, min(tc.batch_size, n_val))
     val_specs = [val_src.draw(vrng, min(vb, n_val - i), pc.context, random_crop=False) for i in range(0, n_val, vb)]
     keeper = ck.CheckpointKeeper(out / "checkpoints", tc.keep_top, end_steps(tc.steps, tc.keep_end)) if main else None
@@ -285,6 +305,7 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
                mininterval=0.1 if sys.stderr.isatty() else 30.0)  # logs get a line every 30 s, not every step
     loss_val = float("nan")
     summary = {}
+    val_seconds = 0.0
     for step in bar:
         lr = lr_at(step, tc)
         for g in opt.param_groups:
@@ -316,7 +337,9 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
         stopping = done == last
         if main and (validating or stopping):
             if validating:
-                vm = validate(ema.model, val_src, cfg, device, val_specs)
+                began = time.time()
+                vm = validate(ema.model, val_src, cfg, device, val_specs, n_action)
+                val_seconds += time.time() - began
                 metrics.write({"step": done, **vm, "elapsed_s": time.time() - t0})
                 summary.update(vm)
                 kept = keeper.consider(done, vm, lambda p: ck.save_checkpoint(p, ema.model, run_dict, done, vm))
@@ -332,6 +355,7 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     if world > 1:
         dist.barrier()
     summary.update({"step": last, "loss": loss_val, "out": str(out), "seconds": time.time() - t0,
+                    "validation_seconds": round(val_seconds, 2),
                     **policy.param_counts()})
     if main:
         summary["kept"] = keeper.kept()

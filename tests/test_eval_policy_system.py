@@ -15,24 +15,31 @@ from lcdp.policy.synthetic import task_meta
 from lcdp.policy.system import DiffusionPolicySystem, project_action_rotation
 
 torch.set_num_threads(1)
-T_O, N_STEPS, TICKS = 5, 3, 14
+TICKS = 14
+# (T_o, actions per replan): a window longer than a replan's new frames, and one shorter (most new
+# frames then never enter a window and are never encoded)
+SHAPES = [(5, 3), (2, 4)]
 
 
-@pytest.fixture(scope="module")
-def image_policy():
+def _image_policy(context, n_steps):
     torch.manual_seed(0)
-    return DiffusionPolicy(PolicyConfig(arch="unet_xattn", context=T_O, n_action_steps=N_STEPS),
+    return DiffusionPolicy(PolicyConfig(arch="unet_xattn", context=context, n_action_steps=n_steps),
                            task_meta(image_size=128)).eval()
 
 
 @pytest.fixture(scope="module")
-def episode(image_policy):
-    """Run the system in the push-return scene; record what it read, what the denoiser got, what it did."""
+def image_policy():
+    return _image_policy(*SHAPES[0])
+
+
+def _run_episode(policy, n_steps):
+    """Run the system in the push-return scene; record what it read, what it encoded, what the denoiser
+    got, what it did."""
     scene = lcdp.envs.make_scene("push-return", cameras=True)
-    frames, windows = [], []
+    frames, windows, encoded = [], [], []
     builder = DiagramBuilder()
     scene_sys = builder.AddSystem(scene.diagram)
-    system = builder.AddSystem(DiffusionPolicySystem(image_policy, n_action_steps=N_STEPS, on_frame=frames.append))
+    system = builder.AddSystem(DiffusionPolicySystem(policy, n_action_steps=n_steps, on_frame=frames.append))
     for name in ("overhead_image", "wrist_image", "proprio"):
         builder.Connect(scene_sys.GetOutputPort(name), system.GetInputPort(name))
     builder.Connect(system.GetOutputPort("action"), scene_sys.GetInputPort("action"))
@@ -44,13 +51,17 @@ def episode(image_policy):
     system_context = system.GetMyMutableContextFromRoot(context)
     system.reset_trial(system_context, seed=123, initial_action=scene.initial_action(ic))
 
-    predict = image_policy.predict_from_embeddings
+    predict, encode = policy.predict_from_embeddings, policy.encode_frame
 
-    def spy(window, **kwargs):
+    def spy_predict(window, **kwargs):
         windows.append(window.clone())
         return predict(window, **kwargs)
 
-    image_policy.predict_from_embeddings = spy
+    def spy_encode(obs):
+        encoded.append(len(obs["proprio"]))  # frames in this call
+        return encode(obs)
+
+    policy.predict_from_embeddings, policy.encode_frame = spy_predict, spy_encode
     actions = []
     try:
         simulator.Initialize()
@@ -58,9 +69,16 @@ def episode(image_policy):
             simulator.AdvanceTo((k + 0.5) * scene.control_period)  # tick k has run
             actions.append(np.array(system.GetOutputPort("action").Eval(system_context)))
     finally:
-        del image_policy.predict_from_embeddings
+        del policy.predict_from_embeddings, policy.encode_frame
     return {"system": system, "frames": frames, "windows": windows, "actions": np.array(actions),
-            "encoded": system.encoded_frames}
+            "calls": encoded, "encoded": system.encoded_frames}
+
+
+@pytest.fixture(scope="module", params=SHAPES, ids=lambda s: f"T{s[0]}-n{s[1]}")
+def episode(request, image_policy):
+    t_o, n_steps = request.param
+    policy = image_policy if request.param == SHAPES[0] else _image_policy(t_o, n_steps)
+    return {"policy": policy, "t_o": t_o, "n": n_steps, **_run_episode(policy, n_steps)}
 
 
 def _window_of(frames, k, m):
@@ -69,28 +87,35 @@ def _window_of(frames, k, m):
     return {key: np.stack([f[key] for f in picks]) for key in picks[0]}
 
 
-def test_each_frame_is_encoded_once(episode):
-    assert len(episode["frames"]) == TICKS and episode["encoded"] == TICKS
-    assert len(episode["windows"]) == -(-TICKS // N_STEPS)
+def test_each_replan_encodes_only_the_window_frames_not_yet_encoded_in_one_call(episode):
+    t_o, n = episode["t_o"], episode["n"]
+    replans = list(range(0, TICKS, n))
+    assert len(episode["frames"]) == TICKS and len(episode["windows"]) == len(replans)
+    # one batched call per replan, of min(T_o, frames since the last replan) frames (the first: 1)
+    expected = [1] + [min(t_o, n)] * (len(replans) - 1)
+    assert episode["calls"] == expected and episode["encoded"] == sum(expected)
+    if t_o < n:
+        assert episode["encoded"] < TICKS  # frames that never enter a window are never encoded
 
 
-def test_ring_buffer_actions_equal_reencoding_the_window(image_policy, episode):
-    system, frames = episode["system"], episode["frames"]
+def test_ring_buffer_actions_equal_reencoding_the_window(episode):
+    system, frames, policy, t_o, n = (episode[k] for k in ("system", "frames", "policy", "t_o", "n"))
     expected = []
-    for replan, k in enumerate(range(0, TICKS, N_STEPS)):
-        chunk = image_policy.predict_action(_window_of(frames, k, T_O), generator=system._generator(123, replan))
-        expected.extend(image_policy.executable(chunk.numpy(), T_O, N_STEPS))
+    for replan, k in enumerate(range(0, TICKS, n)):
+        chunk = policy.predict_action(_window_of(frames, k, t_o), generator=system._generator(123, replan))
+        expected.extend(policy.executable(chunk.numpy(), t_o, n))
     # Equal up to float32 rounding (a batch of frames and one frame go through different conv kernels).
     np.testing.assert_allclose(episode["actions"], np.array(expected[:TICKS]), rtol=1e-4, atol=2e-5)
     assert not np.allclose(episode["actions"][0], episode["actions"][-1])
 
 
-def test_denoiser_receives_the_last_t_o_frames(image_policy, episode):
-    frames = episode["frames"]
-    for replan, k in enumerate(range(0, TICKS, N_STEPS)):
+def test_denoiser_receives_the_window_reencoded_from_scratch(episode):
+    """Every replan's window (the ring's rows) equals the re-encoding of its T_o frames in one batch."""
+    frames, policy, t_o, n = (episode[k] for k in ("frames", "policy", "t_o", "n"))
+    for replan, k in enumerate(range(0, TICKS, n)):
         window = episode["windows"][replan]
-        assert window.shape == (T_O, image_policy.frame_dim)
-        reference = image_policy.encode_frame(_window_of(frames, k, T_O))
+        assert window.shape == (t_o, policy.frame_dim)
+        reference = policy.encode_frame(_window_of(frames, k, t_o))
         torch.testing.assert_close(window, reference, rtol=1e-5, atol=1e-6)
     # At the first replanning only one frame existed: every row is that frame.
     first = episode["windows"][0]
@@ -101,7 +126,7 @@ def test_context_outside_the_trained_range_is_refused(image_policy):
     with pytest.raises(ValueError, match="ring buffer"):
         DiffusionPolicySystem(image_policy, context=MAX_CONTEXT + 1)
     with pytest.raises(ValueError, match="trained range"):
-        DiffusionPolicySystem(image_policy, context=T_O - 1)
+        DiffusionPolicySystem(image_policy, context=SHAPES[0][0] - 1)
     variable = DiffusionPolicy(PolicyConfig(arch="unet_xattn", obs="state", context=8, min_context=2),
                                task_meta()).eval()
     assert DiffusionPolicySystem(variable, context=3).context_length == 3

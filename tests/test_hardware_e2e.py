@@ -54,8 +54,10 @@ def test_tiny_checkpoint_runs_to_its_time_limit(tiny_ckpt, loopback_lcm_url):
         report = deploy.last_json()
         assert report["ended"] == "duration" and not report["hold"], report
         assert report["policy_steps"] == 40 and report["invalid_actions"] == 0
-        assert report["policy_compute"]["encode_frame"]["n"] == 40  # each frame encoded once
-        assert report["policy_compute"]["predict_from_embeddings"]["n"] == 5  # replans every 8 steps
+        # replans every 8 steps; each encodes the window's new frames (T_o = 2: 1 at the start, then 2) in one call
+        assert report["policy_compute"]["predict_from_embeddings"]["n"] == 5
+        assert report["policy_compute"]["encode_frame"]["n"] == 5
+        assert report["policy_compute"]["encode_frame"]["frames"] == 1 + 4 * 2
         for channel in ("DRAKE_RGBD_CAMERA_IMAGES_overhead", "DRAKE_RGBD_CAMERA_IMAGES_wrist", "IIWA_STATUS"):
             assert report["receive_rate_hz"][channel] > 5, report
         assert "Traceback" not in deploy.stderr()

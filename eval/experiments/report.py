@@ -1,8 +1,20 @@
-"""`lcdp report RESULTS... --out FIG.png`: success against context length with 95% Wilson error bars.
+"""`lcdp report RESULTS... --out FIG.png`: the paper's plots and tables from evaluations.
 
-RESULTS are evaluation folders or `summary.json` files (a sweep's table works too). One line per
-series: architecture, observations, history method, frozen encoder and, when given, a data label
-(`--label` per result, or a sweep's `data` field). Writes the PNG and the numbers as CSV beside it.
+RESULTS are evaluation folders or `summary.json` files (a sweep's `results.json` works too; the
+scripted expert's evaluation, `lcdp eval grasp-return --policy expert`, adds the expert's row to the
+contact-offset table). One series per architecture, observations, history method, frozen encoder,
+verification, data scale and `--label`. Written beside FIG.png (stem FIG):
+
+    FIG.png, FIG.csv                   success against context length with 95% Wilson error bars
+    FIG_contact_offset.md / .csv       grasp tasks: mean and median |finger contact offset| from the
+                                       object's center per series and T_o, the expert first (trials
+                                       that completed the manipulation; `contact_offset_mm` of eval)
+    FIG_loss_vs_success.md / .csv      one row per evaluated checkpoint: its step, validation loss and
+    FIG_loss_vs_success.png            action-matching error (the run's metrics.csv at that step) and
+                                       its task success; the scatter plots success against both
+
+`--label L`, given once per RESULT (in order) or once for all, is added to the name of that result's
+series in the plot and the tables, e.g. `--label N/2 --label N` for two data scales.
 """
 
 from __future__ import annotations
@@ -10,6 +22,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -18,52 +31,188 @@ METRICS = ("task_success", "manipulation_completion", "contextual_success")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("results", nargs="+", help="eval folders, summary.json files, or a sweep's results.json")
-    parser.add_argument("--out", required=True, help="figure path (.png); the CSV goes beside it")
+    parser.add_argument("--out", required=True, help="figure path (.png); the CSV and the tables go beside it")
     parser.add_argument("--metrics", default="all", help="comma-separated metrics to plot (default: all present)")
+    parser.add_argument("--label", action="append", default=None,
+                        help="series name added to the results' series (once per RESULT in order, or once for all)")
     parser.add_argument("--title", default=None)
 
 
-def _load(path: Path) -> list[dict]:
+def _summary_file(path: Path) -> Path:
     file = path / "summary.json" if path.is_dir() else path
     if not file.exists():
         raise FileNotFoundError(f"no summary.json at {path}")
-    data = json.loads(file.read_text())
-    if "cells" in data:  # a sweep's results
-        return [dict(cell, source=str(file)) for cell in data["cells"]]
-    if "checkpoints" in data:  # an eval of a whole run: report its best checkpoint
-        best = next(s for s in data["checkpoints"] if s["policy"] == data["best"])
-        data = best
-    info = data.get("policy_info", {})
+    return file
+
+
+def _checkpoint_rows(data: dict) -> list[dict]:
+    """Per evaluated checkpoint: its name, checkpoint path, step and metrics (one, for a single eval)."""
+    summaries = data["checkpoints"] if "checkpoints" in data else [data]
+    return [{"checkpoint": s["policy"], "ckpt": s.get("policy_info", {}).get("ckpt"),
+             "step": s.get("policy_info", {}).get("step"), "metrics": s["metrics"]} for s in summaries]
+
+
+def _from_summary(file: Path, data: dict, extra: dict | None = None) -> dict:
+    """One result (the run's best checkpoint, for an eval of a whole run) from an eval summary."""
+    chosen = next((s for s in data["checkpoints"] if s["policy"] == data["best"]), None) if "checkpoints" in data else data
+    info = chosen.get("policy_info", {})
+    if info.get("kind") == "expert":
+        return {"task": data["task"], "expert": True, "contact_offset_mm": chosen.get("contact_offset_mm"),
+                "metrics": chosen["metrics"], "source": str(file)}
     if info.get("kind") != "checkpoint":
-        raise ValueError(f"{file} is not the evaluation of a checkpoint (no context length to plot)")
-    return [{"task": data["task"], "arch": info["arch"], "obs": info["obs"], "context": info["context"],
-             "history": info.get("history") or "fixed", "frozen_encoder": info.get("frozen_encoder", False),
-             "data": info.get("data_label"), "metrics": data["metrics"], "source": str(file)}]
+        raise ValueError(f"{file} is not the evaluation of a checkpoint or the expert (no context length to plot)")
+    cell = {"task": data["task"], "arch": info["arch"], "obs": info["obs"], "context": info["context"],
+            "history": info.get("history") or "fixed", "frozen_encoder": info.get("frozen_encoder", False),
+            "verify": info.get("verify") or 0, "data": None, "metrics": chosen["metrics"],
+            "contact_offset_mm": chosen.get("contact_offset_mm"), "checkpoints": _checkpoint_rows(data),
+            "source": str(file)}
+    return {**cell, **(extra or {})}
+
+
+def _load(path: Path) -> list[dict]:
+    file = _summary_file(path)
+    data = json.loads(file.read_text())
+    if "cells" not in data:
+        return [_from_summary(file, data)]
+    out = []  # a sweep's results: each cell's own eval summary when it is still there
+    for cell in data["cells"]:
+        summary = Path(cell.get("summary") or "")
+        if summary.is_file():
+            out.append(_from_summary(summary, json.loads(summary.read_text()),
+                                     {"data": cell["data"], "group": cell.get("group")}))
+        else:
+            out.append(dict(cell, source=str(file)))
+    return out
 
 
 def series_label(cell: dict) -> str:
+    if cell.get("expert"):
+        return "expert" + (f" {cell['label']}" if cell.get("label") else "")
     parts = [cell["arch"], cell["obs"]]
+    if cell.get("group"):
+        parts.insert(0, cell["group"])
     if cell.get("history") not in (None, "fixed"):
         parts.append(cell["history"])
     if cell.get("frozen_encoder"):
         parts.append("frozen")
+    if cell.get("verify"):
+        parts.append(f"verify {cell['verify']}")
     if cell.get("data") is not None:
         parts.append(f"data {cell['data']}")
+    if cell.get("label"):
+        parts.append(cell["label"])
     return " ".join(str(p) for p in parts)
 
 
-def report(results: list[str | Path], out: str | Path, metrics: list[str] | None = None, title: str | None = None) -> Path:
+def load_results(results: list[str | Path], labels: list[str] | None = None) -> list[dict]:
+    """Every result of RESULTS, each with its `--label` (one per RESULT, or one for all)."""
+    if labels and len(labels) not in (1, len(results)):
+        raise ValueError(f"--label given {len(labels)} times for {len(results)} results: give it once per "
+                         "result (in order) or once for all")
+    cells = []
+    for i, r in enumerate(results):
+        label = (labels[i] if len(labels) > 1 else labels[0]) if labels else None
+        cells += [dict(c, label=label) if label else c for c in _load(Path(r))]
+    return cells
+
+
+def _write_table(stem: Path, header: list[str], rows: list[list]) -> Path:
+    """STEM.csv and STEM.md with the same rows."""
+    with open(stem.with_suffix(".csv"), "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
+    shown = [["–" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)) for v in row] for row in rows]
+    md = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"] + ["| " + " | ".join(r) + " |" for r in shown]
+    stem.with_suffix(".md").write_text("\n".join(md) + "\n")
+    return stem.with_suffix(".md")
+
+
+def contact_offset_table(cells: list[dict], stem: Path) -> Path | None:
+    """Mean and median |contact offset| (mm) per series and T_o, the expert first; None without any."""
+    if not any(c.get("contact_offset_mm") for c in cells):
+        return None
+    rows = []
+    for c in sorted(cells, key=lambda c: (not c.get("expert"), c["task"], series_label(c), c.get("context") or 0)):
+        offset = c.get("contact_offset_mm") or {}
+        trials = c["metrics"]["task_success"]["n"]
+        rows.append([c["task"], series_label(c), "" if c.get("expert") else c["context"], trials, offset.get("n", 0),
+                     offset.get("mean"), offset.get("median")])
+    return _write_table(stem, ["task", "series", "T_o", "trials", "contacts", "mean |offset| mm",
+                               "median |offset| mm"], rows)
+
+
+def _validation_rows(run: Path) -> dict[int, dict]:
+    """step -> {val_loss, action_mse} from a run's metrics.csv (validation rows)."""
+    path = run / "metrics.csv"
+    out = {}
+    if path.is_file():
+        with open(path, newline="") as f:
+            for row in csv.DictReader(f):
+                if row.get("val_loss"):
+                    out[int(row["step"])] = {k: float(row[k]) if row.get(k) else None for k in ("val_loss", "action_mse")}
+    return out
+
+
+def loss_vs_success(cells: list[dict], stem: Path) -> Path | None:
+    """The per-checkpoint table (validation loss and action-matching error at the checkpoint's step, task
+    success) and its scatter plot; None when no result holds checkpoints."""
+    rows, runs = [], {}
+    for c in cells:
+        for ck in c.get("checkpoints") or []:
+            run = Path(ck["ckpt"]).parent.parent if ck.get("ckpt") else None
+            if run is not None and run not in runs:
+                runs[run] = _validation_rows(run)
+            val = runs.get(run, {}).get(ck["step"], {}) if run is not None else {}
+            ts = ck["metrics"]["task_success"]
+            rows.append([c["task"], series_label(c), c["context"], ck["checkpoint"], ck["step"], val.get("val_loss"),
+                         val.get("action_mse"), ts["k"], ts["n"], ts["rate"]])
+    if not rows:
+        return None
+    table = _write_table(stem, ["task", "series", "T_o", "checkpoint", "step", "val_loss", "action_mse",
+                                "successes", "trials", "task_success"], rows)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.4), squeeze=False)
+    for ax, column, name in ((axes[0][0], 5, "validation loss"), (axes[0][1], 6, "action-matching error")):
+        by_series = defaultdict(list)
+        for r in rows:
+            if r[column] is not None and r[9] is not None:
+                by_series[(r[1], r[2])].append((r[column], r[9]))
+        for (series, context), points in sorted(by_series.items()):
+            ax.scatter(*zip(*points), label=f"{series} T_o={context}", s=18)
+        ax.set_xlabel(name)
+        ax.set_ylabel("task success")
+        ax.set_ylim(-0.03, 1.03)
+        ax.grid(alpha=0.3)
+    if any(ax.collections for ax in axes[0]):
+        axes[0][0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(stem.with_suffix(".png"), dpi=120)
+    plt.close(fig)
+    return table
+
+
+def report(results: list[str | Path], out: str | Path, metrics: list[str] | None = None, title: str | None = None,
+           labels: list[str] | None = None) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cells = [c for r in results for c in _load(Path(r))]
+    loaded = load_results(results, labels)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stem = out.with_suffix("")
+    for old in (stem.parent.glob(f"{stem.name}_{kind}.*") for kind in ("contact_offset", "loss_vs_success")):
+        for path in old:  # a table this report no longer has must not survive from an earlier one
+            path.unlink()
+    contact_offset_table(loaded, stem.with_name(stem.name + "_contact_offset"))
+    loss_vs_success(loaded, stem.with_name(stem.name + "_loss_vs_success"))
+    cells = [c for c in loaded if not c.get("expert")]
     tasks = sorted({c["task"] for c in cells})
     present = [m for m in METRICS if any(m in c["metrics"] for c in cells)]
     metrics = [m for m in (metrics or present) if m in present]
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     with open(out.with_suffix(".csv"), "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["task", "series", "context", "metric", "k", "n", "rate", "ci95_low", "ci95_high", "source"])
@@ -76,8 +225,8 @@ def report(results: list[str | Path], out: str | Path, metrics: list[str] | None
                 writer.writerow([c["task"], series_label(c), c["context"], m, v["k"], v["n"], v["rate"], lo, hi,
                                  c["source"]])
 
-    fig, axes = plt.subplots(len(tasks), len(metrics), figsize=(4.2 * len(metrics), 3.4 * len(tasks)),
-                             squeeze=False)
+    fig, axes = plt.subplots(max(1, len(tasks)), max(1, len(metrics)),
+                             figsize=(4.2 * max(1, len(metrics)), 3.4 * max(1, len(tasks))), squeeze=False)
     for row, task in enumerate(tasks):
         groups = defaultdict(list)
         for c in cells:
@@ -102,7 +251,7 @@ def report(results: list[str | Path], out: str | Path, metrics: list[str] | None
             ax.grid(alpha=0.3)
             if m == "contextual_success":
                 ax.axhline(0.5, color="gray", lw=0.8, ls="--")
-            if row == 0 and col == 0:
+            if row == 0 and col == 0 and ax.lines:
                 ax.legend(fontsize=7)
     if title:
         fig.suptitle(title)
@@ -114,6 +263,15 @@ def report(results: list[str | Path], out: str | Path, metrics: list[str] | None
 
 def run(args: argparse.Namespace) -> int:
     metrics = None if args.metrics == "all" else [m.strip() for m in args.metrics.split(",")]
-    path = report(args.results, args.out, metrics, args.title)
+    try:
+        path = report(args.results, args.out, metrics, args.title, args.label)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"lcdp report: error: {err}", file=sys.stderr)
+        return 2
+    stem = path.with_suffix("")
     print(f"figure: {path}\nnumbers: {path.with_suffix('.csv')}")
+    for suffix in ("_contact_offset.md", "_loss_vs_success.md", "_loss_vs_success.png"):
+        table = stem.with_name(stem.name + suffix)
+        if table.exists():
+            print(f"table: {table}")
     return 0

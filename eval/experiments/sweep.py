@@ -1,14 +1,19 @@
-"""`lcdp sweep CONFIG.yaml`: a grid of (data scale, architecture, observations, context, history, seed) cells.
+"""`lcdp sweep CONFIG.yaml`: a grid of (data scale, architecture, observations, context, history, past, seed) cells.
 
 Each cell's training config is a `RunConfig` written to OUT/cells/CELL/train.yaml and trained with
-`lcdp train --config` it; its checkpoints are evaluated with `lcdp eval`, and the best checkpoint's
-metrics are its result. Datasets are generated once per data scale with `lcdp datagen`. Finished
-cells (an eval `summary.json` present) are skipped on a re-run, so a killed sweep continues where it
-stopped. Results: OUT/results.json (SPEC §9), results.csv, results.md and the plots of `lcdp report`.
+`lcdp train --config` it; its checkpoints are evaluated with `lcdp eval` (once per past-token
+verification K), and the best checkpoint's metrics are its result. Datasets are generated once per
+data scale with `lcdp datagen`. Finished cells (their eval `summary.json` present) are skipped on a
+re-run, so a killed sweep continues where it stopped. A cell that takes its encoder from another
+(`encoder_from`, see eval/experiments/grid.py) runs after that one. Results: OUT/results.json (SPEC
+§9), results.csv, results.md and the plots and tables of `lcdp report`.
 
-`--print-commands` writes the cells' train.yaml files and prints the shell lines instead (datagen
-first, then one `lcdp train --config ...; lcdp eval ...` line per cell) for a cluster scheduler;
-`--collect` gathers their outputs into the table.
+`--print-commands` writes the cells' train.yaml files and prints the shell lines instead, in an order
+that runs every encoder source before its users (datagen first, then one `lcdp train --config ...;
+lcdp eval ...` line per training run; a cell whose encoder is its source's *best* checkpoint, known
+only once that one is evaluated, gets `lcdp sweep CONFIG --cell NAME`, which resolves it then) for a
+cluster scheduler; `--cell NAME` runs one training run and its evaluations; `--collect` gathers the
+outputs into the table.
 
 Config (YAML; the shipped grids are in eval/experiments/sweeps/):
     task: grasp-return
@@ -19,213 +24,58 @@ Config (YAML; the shipped grids are in eval/experiments/sweeps/):
       obs: state
       context: [4, 8, 48]
       history: [fixed]
+      past: [full, "short:1"]       # optional axis (else policy.past, default full)
       seeds: [0]
-      policy: {preset: tiny, past: short:16}        # PolicyConfig fields every cell shares
+      policy: {preset: tiny}        # PolicyConfig fields every cell shares
       train: {steps: 2000, batch_size: 64, lr: 1.0e-3, warmup_steps: 100}   # TrainConfig fields
       threads: 1                    # torch threads of each `lcdp train` (default: torch's choice)
-    eval: {trials: 200, workers: 2, checkpoints: all, device: cpu}   # checkpoints: all | latest
-    jobs: 1   # cells run at once (each trains, then evaluates, in its own processes)
+    eval: {trials: 200, workers: 2, checkpoints: all, device: cpu, verify: [0, 8]}   # checkpoints: all | latest
+    groups:                         # optional: named groups of cells, each the train grid with changes
+      encoder: {context: [2], evaluate: false}
+      frozen: {context: [4, 48], encoder_from: encoder, encoder_checkpoint: latest}
+    jobs: 1   # training runs at once (each trains, then evaluates, in its own processes)
 
-`policy.past: short:K` gives the cells with T_o <= K full past prediction (they predict all T_o past
+`past: short:K` gives the cells with T_o <= K full past prediction (they predict all T_o past
 actions); `policy.min_context` applies to the variable-history cells only.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import itertools
 import json
 import shlex
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 import yaml
 
+from lcdp.eval.experiments.grid import (Cell, DataGrid, EvalGrid, SweepConfig, TrainGrid, cell_folder,
+                                        cell_run_config, cells, dataset_path, encoder_source)
 from lcdp.eval.metrics import format_rate
-from lcdp.policy.config import MAX_CONTEXT, PolicyConfig, RunConfig, TrainConfig, parse_past
+
+__all__ = ["Cell", "DataGrid", "EvalGrid", "SweepConfig", "TrainGrid", "cells", "collect", "datagen_command",
+           "dataset_path", "print_commands", "run_logged", "run_sweep", "units"]
 
 
-def _as_list(value) -> list:
-    return list(value) if isinstance(value, (list, tuple)) else [value]
-
-
-@dataclass
-class DataGrid:
-    n: list[int] = field(default_factory=lambda: [48])
-    seed: int = 0
-    images: bool = True
-    workers: int = 1
-
-
-# Fields of the training config that the grid itself sets for each cell.
-_SET_BY_GRID = {"policy": {"arch", "obs", "context"}, "train": {"task", "data", "out", "history", "seed", "resume"}}
-
-
-@dataclass
-class TrainGrid:
-    """The training axes and what every cell shares: `policy` / `train` hold PolicyConfig / TrainConfig
-    fields (the dataclass defaults for the rest)."""
-
-    arch: list[str] = field(default_factory=lambda: ["unet_xattn"])
-    obs: list[str] = field(default_factory=lambda: ["image"])
-    context: list[int] = field(default_factory=lambda: [4])
-    history: list[str] = field(default_factory=lambda: ["fixed"])
-    seeds: list[int] = field(default_factory=lambda: [0])
-    policy: dict = field(default_factory=dict)
-    train: dict = field(default_factory=dict)
-    threads: int | None = None
-
-    def __post_init__(self):
-        for section, cls in (("policy", PolicyConfig), ("train", TrainConfig)):
-            setattr(self, section, _config_fields(cls, getattr(self, section), section))
-
-
-def _kind(annotation) -> str:
-    """A field's type as its first name: "float" for `float`, "int" for `int | None`, "list[int]"..."""
-    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
-    return text.split(" | ")[0].strip()
-
-
-_SCALARS = {"int": int, "bool": bool, "str": str}
-
-
-def _config_fields(cls, values, section: str) -> dict:
-    """`values` checked against the fields of `cls`: a known name, not one the grid sets, a value of the
-    field's type. A float written like 1e-3 (a string to YAML 1.1) is read as the number."""
-    where = f"sweep train.{section}"
-    if not isinstance(values, dict):
-        raise ValueError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(values).__name__}")
-    kinds = {f.name: _kind(f.type) for f in dataclasses.fields(cls)}
-    checked = {}
-    for name, value in values.items():
-        if name not in kinds:
-            raise ValueError(f"{where}: {cls.__name__} has no field {name!r}; known: {sorted(kinds)}")
-        if name in _SET_BY_GRID[section]:
-            raise ValueError(f"{where}.{name} is set by the sweep for each cell (an axis, or the cell's "
-                             "data, folder, history or seed)")
-        kind, expected = kinds[name], _SCALARS.get(kinds[name])
-        if value is not None and kind == "float" and not isinstance(value, bool):
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}.{name}: expected a number, got {value!r}") from None
-        elif value is not None and expected and (not isinstance(value, expected)
-                                                 or (expected is int and isinstance(value, bool))):
-            raise ValueError(f"{where}.{name}: expected {kind}, got {value!r}")
-        checked[name] = value
-    return checked
-
-
-@dataclass
-class EvalGrid:
-    trials: int = 200
-    workers: int = 1
-    checkpoints: str = "all"  # all | latest
-    time_limit: float | None = None
-    batch: int = 1  # trials per worker sampled together (lcdp eval --batch)
-    device: str = "cpu"  # torch device of the evaluated policies
-
-
-# Keys of older sweep files, and where their settings go now.
-_MOVED = {
-    "train": (("extra", "preset", "steps", "batch_size", "past", "min_context"),
-              "training settings are PolicyConfig / TrainConfig fields under train.policy / train.train, "
-              "e.g. train: {policy: {preset: tiny}, train: {steps: 2000, lr: 1.0e-3}}"),
-    "eval": (("extra",), "the evaluated policies' torch device is eval.device"),
-}
-
-
-@dataclass
-class SweepConfig:
-    task: str
-    out: str
-    data: DataGrid = field(default_factory=DataGrid)
-    train: TrainGrid = field(default_factory=TrainGrid)
-    eval: EvalGrid = field(default_factory=EvalGrid)
-    jobs: int = 1
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "SweepConfig":
-        known = {"task", "out", "data", "train", "eval", "jobs"}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown sweep config keys {sorted(unknown)} (known: {sorted(known)})")
-        if "task" not in d or "out" not in d:
-            raise ValueError("a sweep config needs `task` and `out`")
-
-        def build(klass, section, listed):
-            values = dict(d.get(section) or {})
-            names = {f.name for f in dataclasses.fields(klass)}
-            bad = set(values) - names
-            old_keys, where_now = _MOVED.get(section, ((), ""))
-            if bad & set(old_keys):
-                raise ValueError(f"sweep {section}: {sorted(bad & set(old_keys))} are no longer sweep keys; "
-                                 f"{where_now}")
-            if bad:
-                raise ValueError(f"unknown keys {sorted(bad)} in sweep `{section}` (known: {sorted(names)})")
-            for key in listed:
-                if key in values:
-                    values[key] = _as_list(values[key])
-            return klass(**values)
-
-        from lcdp.envs import get_task
-
-        get_task(d["task"])  # an unknown task fails here, listing the known ones
-        config = cls(task=d["task"], out=str(d["out"]), data=build(DataGrid, "data", ["n"]),
-                     train=build(TrainGrid, "train", ["arch", "obs", "context", "history", "seeds"]),
-                     eval=build(EvalGrid, "eval", []), jobs=int(d.get("jobs", 1)))
-        if config.jobs < 1:
-            raise ValueError("jobs must be at least 1")
-        if config.eval.checkpoints not in ("all", "latest"):
-            raise ValueError("eval.checkpoints must be `all` or `latest`")
-        for cell in cells(config):  # every cell's training config is valid before anything runs
-            run_config = cell_run_config(config, cell)
-            run_config.policy.resolved()
-            run_config.train.validate()
-        return config
-
-    @classmethod
-    def load(cls, path: str | Path) -> "SweepConfig":
-        return cls.from_dict(yaml.safe_load(Path(path).read_text()))
-
-
-@dataclass(frozen=True)
-class Cell:
-    task: str
-    data: int
-    arch: str
-    obs: str
-    context: int
-    history: str
-    seed: int
-
-    @property
-    def name(self) -> str:
-        return f"n{self.data}-{self.arch}-{self.obs}-T{self.context}-{self.history}-s{self.seed}"
-
-
-def cells(config: SweepConfig) -> list[Cell]:
-    t = config.train
-    return [Cell(config.task, n, arch, obs, context, history, seed)
-            for n, arch, obs, context, history, seed in itertools.product(config.data.n, t.arch, t.obs, t.context,
-                                                                          t.history, t.seeds)]
+class NotReady(ValueError):
+    """A cell's encoder source has not finished."""
 
 
 def _lcdp() -> list[str]:
     return [sys.executable, "-m", "lcdp.cli"]
 
 
-def dataset_path(config: SweepConfig, n: int) -> Path:
-    return Path(config.out) / "data" / f"{config.task}-n{n}.zarr"
-
-
-def cell_folder(config: SweepConfig, cell: Cell) -> Path:
-    return Path(config.out) / "cells" / cell.name
+def units(config: SweepConfig) -> dict[str, list[Cell]]:
+    """The training runs of the sweep (name -> its evaluation cells), encoder sources first."""
+    out: dict[str, list[Cell]] = {}
+    for cell in cells(config):
+        out.setdefault(cell.name, []).append(cell)
+    return out
 
 
 def datagen_command(config: SweepConfig, n: int) -> list[str]:
@@ -235,31 +85,22 @@ def datagen_command(config: SweepConfig, n: int) -> list[str]:
     return cmd + ([] if d.images else ["--no-images"])
 
 
-def cell_run_config(config: SweepConfig, cell: Cell) -> RunConfig:
-    """The cell's training config: the grid's shared fields, then the cell's axes, data and folder."""
-    t = config.train
-    policy = {**t.policy, "arch": cell.arch, "obs": cell.obs, "context": cell.context}
-    past = policy.get("past", "full")
-    if past != "full" and cell.context <= parse_past(past, MAX_CONTEXT):
-        policy["past"] = "full"  # a context within K: predict all of its past actions
-    if cell.history == "fixed":
-        policy.pop("min_context", None)
-    train = {**t.train, "data": str(dataset_path(config, cell.data)), "history": cell.history,
-             "seed": cell.seed, "out": str(cell_folder(config, cell) / "train")}
-    return RunConfig.from_dict({"policy": policy, "train": train}, f"sweep cell {cell.name}")
-
-
-def write_train_config(config: SweepConfig, cell: Cell) -> Path:
+def write_train_config(config: SweepConfig, cell: Cell, encoder: Path | None = None) -> Path:
     """OUT/cells/CELL/train.yaml: the cell's RunConfig, as `lcdp train --config` reads it."""
     path = cell_folder(config, cell) / "train.yaml"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(cell_run_config(config, cell).to_dict(), sort_keys=False))
+    path.write_text(yaml.safe_dump(cell_run_config(config, cell, encoder).to_dict(), sort_keys=False))
     return path
 
 
 def train_command(config: SweepConfig, cell: Cell) -> list[str]:
     cmd = ["train", "--config", str(cell_folder(config, cell) / "train.yaml")]
-    return cmd + (["--threads", str(config.train.threads)] if config.train.threads else [])
+    threads = _group_grid(config, cell).threads
+    return cmd + (["--threads", str(threads)] if threads else [])
+
+
+def _group_grid(config: SweepConfig, cell: Cell):
+    return next(g.grid for g in config.all_groups() if g.name == cell.group)
 
 
 def eval_command(config: SweepConfig, cell: Cell) -> list[str]:
@@ -267,11 +108,13 @@ def eval_command(config: SweepConfig, cell: Cell) -> list[str]:
     folder = cell_folder(config, cell)
     ckpt = folder / "train" / ("checkpoints/latest" if e.checkpoints == "latest" else "")
     cmd = ["eval", config.task, "--ckpt", str(ckpt).rstrip("/"), "--trials", str(e.trials), "--workers",
-           str(e.workers), "--out", str(folder / "eval"), "--quiet", "--resume"]
+           str(e.workers), "--out", str(folder / cell.eval_name), "--quiet", "--resume"]
     if e.time_limit:
         cmd += ["--time-limit", str(e.time_limit)]
     if e.batch > 1:
         cmd += ["--batch", str(e.batch)]
+    if cell.verify:
+        cmd += ["--verify", str(cell.verify)]
     if e.device != "cpu":
         cmd += ["--device", e.device]
     return cmd
@@ -281,12 +124,24 @@ def _shell(cmd: list[str]) -> str:
     return "lcdp " + " ".join(shlex.quote(c) for c in cmd)
 
 
-def print_commands(config: SweepConfig) -> list[str]:
-    """The shell lines of the sweep (the cells' train.yaml files are written, for the lines to read)."""
+def _resolved_at_run_time(cell: Cell) -> bool:
+    return bool(cell.encoder_from) and cell.encoder_checkpoint == "best"
+
+
+def print_commands(config: SweepConfig, config_path: str | Path | None = None) -> list[str]:
+    """The shell lines of the sweep, encoder sources before their users (the cells' train.yaml files
+    are written, for the lines to read)."""
     lines = [_shell(datagen_command(config, n)) for n in config.data.n]
-    for cell in cells(config):
-        write_train_config(config, cell)
-        lines.append(f"{_shell(train_command(config, cell))}; {_shell(eval_command(config, cell))}")
+    for name, unit in units(config).items():
+        first = unit[0]
+        if _resolved_at_run_time(first):
+            if config_path is None:
+                raise ValueError(f"cell {name} takes its source's best checkpoint: its line needs the config path")
+            lines.append(_shell(["sweep", str(config_path), "--out", str(config.out), "--cell", name]))
+            continue
+        write_train_config(config, first)
+        lines.append("; ".join([_shell(train_command(config, first))]
+                               + [_shell(eval_command(config, c)) for c in unit if c.evaluate]))
     return lines
 
 
@@ -301,41 +156,92 @@ def run_logged(cmd: list[str], log: Path) -> None:
         raise RuntimeError(f"`{_shell(cmd)}` failed (exit {proc.returncode}); see {log}")
 
 
+def trained(config: SweepConfig, cell: Cell) -> bool:
+    """Whether the cell's training run has reached its last step."""
+    path = cell_folder(config, cell) / "train" / "checkpoints" / "latest" / "config.json"
+    if not path.is_file():
+        return False
+    return json.loads(path.read_text()).get("step", -1) >= cell_run_config(config, cell).train.steps
+
+
+def unit_done(config: SweepConfig, unit: list[Cell]) -> bool:
+    if not unit[0].evaluate:
+        return trained(config, unit[0])
+    return all(cell_result(config, c) is not None for c in unit)
+
+
+def run_unit(config: SweepConfig, unit: list[Cell], tag: str = "", progress: bool = True) -> None:
+    """Train one run (resuming a partial one) and run its evaluations; a chained run's encoder is resolved
+    here (its source must be done)."""
+    first = unit[0]
+    folder = cell_folder(config, first)
+    say = (lambda msg: print(f"{tag}: {msg}", flush=True)) if progress else (lambda msg: None)
+    encoder = None
+    if first.encoder_from:
+        source = units(config)[first.encoder_from]
+        if not unit_done(config, source) and not (first.encoder_checkpoint == "latest" and trained(config, source[0])):
+            raise NotReady(f"cell {first.name} takes its encoder from {first.encoder_from}, which has not "
+                           f"finished; run that one first (lcdp sweep CONFIG --cell {first.encoder_from})")
+        encoder = encoder_source(config, source[0], first.encoder_checkpoint)
+        say(f"encoder from {encoder}")
+    say("training")
+    write_train_config(config, first, encoder)
+    train_cmd = train_command(config, first)
+    if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
+        train_cmd.append("--resume")
+    run_logged(train_cmd, folder / "log.txt")
+    for cell in (c for c in unit if c.evaluate):
+        say("evaluating" + (f" with verify {cell.verify}" if cell.verify else ""))
+        run_logged(eval_command(config, cell), folder / "log.txt")
+        r = cell_result(config, cell)
+        say(f"{cell.eval_name}: task success {format_rate(r['metrics']['task_success'])}")
+
+
 def cell_result(config: SweepConfig, cell: Cell) -> dict | None:
-    summary_path = cell_folder(config, cell) / "eval" / "summary.json"
+    summary_path = cell_folder(config, cell) / cell.eval_name / "summary.json"
     if not summary_path.exists():
         return None
     summary = json.loads(summary_path.read_text())
     best = summary.get("best", summary.get("policy"))
+    chosen = next((s for s in summary.get("checkpoints", []) if s["policy"] == best), summary)
     return {"task": cell.task, "arch": cell.arch, "obs": cell.obs, "context": cell.context, "data": cell.data,
-            "history": cell.history, "seed": cell.seed, "best_checkpoint": best, "metrics": summary["metrics"],
-            "per_mode": summary.get("per_mode")}
+            "history": cell.history, "seed": cell.seed, "past": cell_run_config(config, cell).policy.past,
+            "verify": cell.verify, "group": cell.group, "frozen_encoder": bool(cell.encoder_from),
+            "encoder_from": cell.encoder_from, "cell": cell.name, "best_checkpoint": best,
+            "metrics": summary["metrics"], "per_mode": summary.get("per_mode"),
+            "contact_offset_mm": chosen.get("contact_offset_mm"), "summary": str(summary_path)}
 
 
 def collect(config: SweepConfig, seconds: float | None = None) -> dict:
     out = Path(config.out)
-    results = [r for r in (cell_result(config, c) for c in cells(config)) if r is not None]
-    missing = [c.name for c in cells(config) if cell_result(config, c) is None]
+    out.mkdir(parents=True, exist_ok=True)
+    evaluated = [c for c in cells(config) if c.evaluate]
+    results = [r for r in (cell_result(config, c) for c in evaluated) if r is not None]
+    missing = [c.label for c in evaluated if cell_result(config, c) is None]
     table = {"cells": results, "seconds": round(seconds, 1) if seconds is not None else None}
     if missing:
         table["missing"] = missing
     (out / "results.json").write_text(json.dumps(table, indent=2))
     names = ["task_success", "manipulation_completion", "contextual_success"]
     with open(out / "results.csv", "w") as f:
-        f.write("task,data,arch,obs,context,history,seed,metric,k,n,rate,ci95_low,ci95_high\n")
+        f.write("task,group,data,arch,obs,context,history,past,seed,verify,metric,k,n,rate,ci95_low,ci95_high\n")
         for r in results:
             for m in names:
                 v = r["metrics"].get(m)
                 if v is None:
                     continue
                 lo, hi = v["ci95"] or (None, None)
-                f.write(f"{r['task']},{r['data']},{r['arch']},{r['obs']},{r['context']},{r['history']},{r['seed']},"
-                        f"{m},{v['k']},{v['n']},{v['rate']},{lo},{hi}\n")
+                f.write(f"{r['task']},{r['group'] or ''},{r['data']},{r['arch']},{r['obs']},{r['context']},"
+                        f"{r['history']},{r['past']},{r['seed']},{r['verify']},{m},{v['k']},{v['n']},{v['rate']},"
+                        f"{lo},{hi}\n")
     present = [m for m in names if any(m in r["metrics"] for r in results)]
-    lines = ["| data | arch | obs | T_o | history | seed | " + " | ".join(m.replace("_", " ") for m in present) + " |",
-             "|---" * (6 + len(present)) + "|"]
+    extra = [k for k in ("group", "past", "verify") if len({r[k] for r in results}) > 1]
+    columns = ["data", "arch", "obs", "T_o", "history", *extra, "seed"]
+    lines = ["| " + " | ".join(columns + [m.replace("_", " ") for m in present]) + " |",
+             "|---" * (len(columns) + len(present)) + "|"]
     for r in results:
-        lines.append(f"| {r['data']} | {r['arch']} | {r['obs']} | {r['context']} | {r['history']} | {r['seed']} | "
+        values = [r["data"], r["arch"], r["obs"], r["context"], r["history"], *(r[k] for k in extra), r["seed"]]
+        lines.append("| " + " | ".join(str(v) for v in values) + " | "
                      + " | ".join(format_rate(r["metrics"][m]) for m in present) + " |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     if results:
@@ -353,30 +259,34 @@ def run_sweep(config: SweepConfig, progress: bool = True) -> dict:
     log = out / "sweep.log"
     for n in config.data.n:
         run_logged(datagen_command(config, n), log)
-    todo = [c for c in cells(config) if cell_result(config, c) is None]
-    skipped = len(cells(config)) - len(todo)
+    all_units = units(config)
+    todo = {name: unit for name, unit in all_units.items() if not unit_done(config, unit)}
+    skipped = len(all_units) - len(todo)
     if progress and skipped:
         print(f"sweep: {skipped} finished cells skipped", flush=True)
+    finished = {name: threading.Event() for name in all_units}
+    failed: set[str] = set()
+    for name in all_units:
+        if name not in todo:
+            finished[name].set()
 
-    def run_cell(i: int, cell: Cell) -> None:
-        tag = f"sweep: cell {i + 1}/{len(todo)} {cell.name}"
-        if progress:
-            print(f"{tag}: training", flush=True)
-        folder = cell_folder(config, cell)
-        write_train_config(config, cell)
-        train_cmd = train_command(config, cell)
-        if (folder / "train" / "checkpoints" / "latest" / "train_state.json").exists():
-            train_cmd.append("--resume")
-        run_logged(train_cmd, folder / "log.txt")
-        if progress:
-            print(f"{tag}: evaluating", flush=True)
-        run_logged(eval_command(config, cell), folder / "log.txt")
-        if progress:
-            r = cell_result(config, cell)
-            print(f"{tag}: task success {format_rate(r['metrics']['task_success'])}", flush=True)
+    def run_one(i: int, name: str, unit: list[Cell]) -> None:
+        try:
+            source = unit[0].encoder_from
+            if source:  # submitted after its source (topological order), so this wait cannot starve it
+                finished[source].wait()
+                if source in failed:
+                    raise RuntimeError(f"cell {name} not run: {source}, whose encoder it takes, failed")
+            run_unit(config, unit, f"sweep: cell {i + 1}/{len(todo)} {name}", progress)
+        except BaseException:
+            failed.add(name)
+            raise
+        finally:
+            finished[name].set()
 
     with ThreadPoolExecutor(config.jobs) as pool:
-        for future in [pool.submit(run_cell, i, cell) for i, cell in enumerate(todo)]:
+        futures = [pool.submit(run_one, i, name, unit) for i, (name, unit) in enumerate(todo.items())]
+        for future in futures:
             future.result()
     return collect(config, time.time() - started)
 
@@ -386,15 +296,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("config", help="sweep YAML (see eval/experiments/sweeps/ for the paper's grids)")
     parser.add_argument("--out", default=None, help="override the config's output folder")
     parser.add_argument("--print-commands", action="store_true", help="print the shell lines instead of running")
+    parser.add_argument("--cell", default=None,
+                        help="run only this training run (a cell's name) and its evaluations; its encoder source must be done")
     parser.add_argument("--collect", action="store_true", help="gather finished cells into the table and plots")
 
 
 def run(args: argparse.Namespace) -> int:
-    config = SweepConfig.load(args.config)
+    try:
+        config = SweepConfig.load(args.config)
+    except (OSError, ValueError) as err:
+        print(f"lcdp sweep: error: {args.config}: {err}", file=sys.stderr)
+        return 2
     if args.out:
         config.out = args.out
     if args.print_commands:
-        print("\n".join(print_commands(config)))
+        print("\n".join(print_commands(config, args.config)))
+        return 0
+    if args.cell:
+        unit = units(config).get(args.cell)
+        if unit is None:
+            print(f"lcdp sweep: error: --cell {args.cell}: no such cell; cells: {', '.join(units(config))}",
+                  file=sys.stderr)
+            return 2
+        try:
+            run_unit(config, unit, f"sweep: {args.cell}")
+        except ValueError as err:  # its source is not done, or its best checkpoint is not known yet
+            print(f"lcdp sweep: error: --cell {args.cell}: {err}", file=sys.stderr)
+            return 2
         return 0
     table = collect(config) if args.collect else run_sweep(config)
     print((Path(config.out) / "results.md").read_text())

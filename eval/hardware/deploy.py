@@ -120,10 +120,11 @@ class CommandLatency:
 
 
 class Timed:
-    """Wraps a policy method to record its wall time (diagnostics only)."""
+    """Wraps a policy method to record its wall time per call (diagnostics only); `items(*args)`, when
+    given, counts what one call processed (the frames of an `encode_frame` batch)."""
 
-    def __init__(self, fn):
-        self.fn, self.samples = fn, []
+    def __init__(self, fn, items=None):
+        self.fn, self.samples, self.items, self.count = fn, [], items, 0
 
     def __call__(self, *args, **kwargs):
         t = time.perf_counter()
@@ -131,12 +132,19 @@ class Timed:
             return self.fn(*args, **kwargs)
         finally:
             self.samples.append(time.perf_counter() - t)
+            self.count += self.items(*args) if self.items else 0
 
     def summary(self) -> dict:
         s = self.samples
         if not s:
             return {"n": 0}
-        return {"n": len(s), "mean_ms": round(1e3 * sum(s) / len(s), 2), "max_ms": round(1e3 * max(s), 2)}
+        out = {"n": len(s), "mean_ms": round(1e3 * sum(s) / len(s), 2), "max_ms": round(1e3 * max(s), 2)}
+        return {**out, "frames": self.count} if self.items else out
+
+
+def _frames_in(obs) -> int:
+    """Frames in an `encode_frame` argument (one frame, or a batch with a leading axis)."""
+    return int(np.shape(obs["proprio"])[0]) if np.ndim(obs["proprio"]) > 1 else 1
 
 
 def make_policy_system(args, scene):
@@ -232,8 +240,8 @@ def run(args) -> int:
     timers = {}
     inner = getattr(deploy.policy, "policy", None)
     if inner is not None and hasattr(inner, "predict_from_embeddings"):
-        for name in ("encode_frame", "predict_from_embeddings"):
-            timers[name] = Timed(getattr(inner, name))
+        for name, items in (("encode_frame", _frames_in), ("predict_from_embeddings", None)):
+            timers[name] = Timed(getattr(inner, name), items)
             setattr(inner, name, timers[name])
     safety = deploy.safety
 
