@@ -4,7 +4,6 @@ training config written as a RunConfig."""
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 import yaml
@@ -12,9 +11,6 @@ import yaml
 from lcdp.eval.experiments.sweep import SweepConfig, cells, print_commands
 from lcdp.policy.config import PolicyConfig, RunConfig, TrainConfig
 from lcdp.tests.helpers import run_lcdp
-
-GRIDS = Path(__file__).resolve().parents[1] / "eval" / "experiments" / "sweeps"
-
 
 def lcdp(*args):
     return run_lcdp(*args, timeout=900, check=True).stdout
@@ -100,16 +96,4 @@ def test_bad_grids_are_refused_with_a_message(tmp_path, train, message):
         SweepConfig.from_dict({"task": "push-return", "out": str(tmp_path), "train": train})
 
 
-def test_example_grids_load_and_expand(tmp_path):
-    """The shipped grids (eval/experiments/sweeps/*.yaml) parse, and each expands to datagen + one line per cell."""
-    grids = sorted(GRIDS.glob("*.yaml"))
-    assert len(grids) >= 4
-    for path in grids:
-        config = SweepConfig.load(path)
-        config.out = str(tmp_path / path.stem)
-        lines = print_commands(config)
-        assert len(lines) == len(config.data.n) + len(cells(config)), path.name
-        assert all(" --config " in line and "; lcdp eval " in line for line in lines[len(config.data.n):])
-        for cell in cells(config):
-            loaded = RunConfig.from_yaml(tmp_path / path.stem / "cells" / cell.name / "train.yaml")
-            assert loaded.policy.context == cell.context and loaded.train.history == cell.history
+# The shipped grids (eval/experiments/sweeps/*.yaml) are expanded, chains included, in test_sweep_chains.py.

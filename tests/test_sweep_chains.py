@@ -120,6 +120,8 @@ def test_a_frozen_encoder_chain_runs_source_first_and_keeps_its_encoder(tmp_path
     log = (cells_dir / "denoiser-n2-unet_xattn-image-T4-fixed-s0" / "log.txt").read_text()
     assert "encoder initialised from" in log and "embedding cache" in log
     assert json.loads((tmp_path / "sweep" / "results.json").read_text())["cells"] == table["cells"]
+    rows = (tmp_path / "sweep" / "success_vs_context_loss_vs_success.csv").read_text().splitlines()
+    assert len(rows) == 2 and rows[1].startswith("push-return,denoiser unet_xattn image frozen data 2,4,latest,2,")
     assert yaml.safe_load((tmp_path / "sweep" / "sweep_config.yaml").read_text())["task"] == "push-return"
 
 
