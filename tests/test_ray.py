@@ -91,7 +91,7 @@ def test_sweep_on_ray_runs_both_cells_and_collect_sees_them(head, tmp_path):
     config = tmp_path / "sweep.yaml"
     config.write_text(yaml.safe_dump(grid))
     proc = run_lcdp("sweep", config, "--ray", head.address, env=head.env, timeout=900, check=True)
-    assert "2 cells submitted (training: {'num_cpus': 1, 'num_gpus': 0}" in proc.stdout
+    assert "2 training runs submitted (training: {'num_cpus': 1, 'num_gpus': 0}" in proc.stdout
     table = json.loads(proc.stdout.strip().splitlines()[-1])
     assert [c["context"] for c in table["cells"]] == [2, 4] and "missing" not in table
     collected = collect(SweepConfig.load(config))  # what `lcdp sweep CONFIG --collect` prints, in-process

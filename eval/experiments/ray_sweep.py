@@ -68,9 +68,11 @@ def run_sweep_ray(config: SweepConfig, address: str | None, progress: bool = Tru
             print(f"sweep: ray: {describe(ray)}", flush=True)
         todo = prepare(config, progress)
         gpus = ray.cluster_resources().get("GPU", 0)
-        trained_ref, evaluated_ref, pending = {}, {}, {}
+        trained_ref, evaluated_ref, pending, asked = {}, {}, {}, []
         for name, unit in todo.items():  # encoder sources come first
             train_res, eval_res = unit_resources(config, unit, gpus)
+            if (train_res, eval_res) not in asked:
+                asked.append((train_res, eval_res))
             first = unit[0]
             waits = []
             if first.encoder_from in todo:
@@ -85,7 +87,8 @@ def run_sweep_ray(config: SweepConfig, address: str | None, progress: bool = Tru
             else:
                 pending[trained_ref[name]] = name
         if progress and todo:
-            print(f"sweep: {len(todo)} training runs submitted", flush=True)
+            print(f"sweep: {len(todo)} training runs submitted ("
+                  + "; ".join(f"training: {t}, evaluation: {e}" for t, e in asked) + ")", flush=True)
         done = 0
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
