@@ -34,11 +34,11 @@ directives:
     file: package://lcdp/iiwa14/iiwa14.sdf
     default_joint_positions:
       iiwa_joint_1: [0.0]
-      iiwa_joint_2: [-0.1]
+      iiwa_joint_2: [0.45]
       iiwa_joint_3: [0.0]
-      iiwa_joint_4: [-1.6]
+      iiwa_joint_4: [-1.95]
       iiwa_joint_5: [0.0]
-      iiwa_joint_6: [1.6415926535897931]
+      iiwa_joint_6: [0.741592653589793]
       iiwa_joint_7: [0.0]
 - add_weld:
     parent: world
@@ -162,13 +162,13 @@ task:
   # modes): planar (q1 = q3 = q5 = q7 = 0, so it is its own mirror image),
   # gripper pointing straight down (q2 - q4 + q6 = pi), raised and pulled
   # back from the mats so it does not block the overhead camera's view.
-  q_neutral: [0.0, -0.1, 0.0, -1.6, 0.0, 1.6415926535897931, 0.0]
+  q_neutral: [0.0, 0.45, 0.0, -1.95, 0.0, 0.741592653589793, 0.0]
   # Home = q_neutral with the gripper open; X_W_home is the grasp frame's
   # pose there (forward kinematics of q_neutral).
-  q_home: [0.0, -0.1, 0.0, -1.6, 0.0, 1.6415926535897931, 0.0]
+  q_home: [0.0, 0.45, 0.0, -1.95, 0.0, 0.741592653589793, 0.0]
   wsg_home_opening: 0.10
   X_W_home:
-    translation: [0.35707, 0.0, 0.53670]
+    translation: [0.45287, 0.0, 0.17373]
     rpy_deg: [180.0, 0.0, 90.0]
   # Mirroring a configuration across y = 0: q_i -> sign_i * q_i.
   mirror_joint_signs: [-1, 1, -1, 1, -1, 1, -1]
