@@ -438,7 +438,8 @@ def test_iiwa_driver_over_lcm_tracks_commands():
 def test_cameras_render_and_scene_is_mirror_symmetric():
     """Both cameras render 128x128 at q_neutral. With the brick out of sight the scene is its own
     mirror image about y = 0, so each image matches its left-right flip (up to edge aliasing);
-    with the brick on the left mat it does not (the check can fail)."""
+    with the brick on the left of the center region (in both cameras' view: the wrist camera at
+    neutral looks down at the center, not at the mats) it does not (the check can fail)."""
 
     def asymmetry(rgb):
         # 4x4-block means hide one-pixel edge aliasing; the brick spans several blocks.
@@ -458,9 +459,10 @@ def test_cameras_render_and_scene_is_mirror_symmetric():
         image = sensor.color_image_output_port().Eval(sensor.GetMyContextFromRoot(context))
         return np.asarray(image.data)[:, :, :3].copy()
 
+    plant_context = station.plant.GetMyMutableContextFromRoot(context)
+    station.plant.SetFreeBodyPose(plant_context, brick, RigidTransform([0.55, 0.07, 0.025]))
     with_brick = {name: render(name) for name in ("overhead", "wrist")}
-    station.plant.SetFreeBodyPose(
-        station.plant.GetMyMutableContextFromRoot(context), brick, RigidTransform([0.55, 0.0, -1.0]))
+    station.plant.SetFreeBodyPose(plant_context, brick, RigidTransform([0.55, 0.0, -1.0]))
     for name in ("overhead", "wrist"):
         rgb = render(name)
         assert rgb.shape == (128, 128, 3)

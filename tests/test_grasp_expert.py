@@ -103,12 +103,13 @@ def test_same_seed_same_demo_and_it_succeeds():
     assert not np.array_equal(c.frames["state"][0], a.frames["state"][0])
     # The memory gaps (SPEC §3): the neutral rest, and the gap from the last frame that shows the side
     # (the brick's last sideways motion, on its way to the center) to the first side-dependent action
-    # (the carry back). The second spans lowering, release, retreat, rest and re-grasp: longer than
-    # 48 frames, the paper's longest grasp-and-return context, and within the 92-frame maximum.
+    # (the carry back). The second spans release, the move to neutral, the rest and the re-grasp:
+    # 25-44 frames, so T_o = 48 (the paper's longest grasp-and-return context) sees the side and
+    # T_o <= 24 cannot.
     G = memory_gap(*env.scene.robot_and_command(a.frames))
     info = episode_analytics(lcdp.envs.get_task("grasp-return"), env.scene, a.frames)
     assert info["memory_gap"] == G
-    assert 8 < G < 48 < info["memory_gap_side"] < 92
+    assert 8 < G < 25 <= info["memory_gap_side"] <= 44
     # Independently, from the brick alone: it slides sideways in two bursts (to the center; the
     # re-grasp's squeeze, then the carry back); the side gap is about the still time between them.
     moved = np.flatnonzero(np.linalg.norm(np.diff(a.frames["state"][:, :2], axis=0), axis=1) > 5e-4)
@@ -147,9 +148,14 @@ def test_neutral_posture_and_images_are_the_same_for_both_modes():
         # The same brick pose at the center in both (each mode's own is a random draw).
         cplant.SetFreeBodyPose(cctx, brick, brick_pose_from_state(np.r_[[0.55, 0.01, 0.025], 1, 0, 0, 0, 1, 0]))
         images[mode] = cam.observe()
+    # Pixels that differ by more than 2 grey levels: at most a few, on edges where two faces of the
+    # brick meet (which face a pixel on the shared edge shows flips with joint differences of 1e-9
+    # rad: measured 2 pixels of 16384 in the wrist image, none in the overhead one).
+    def changed(a, b):
+        return int((np.abs(a.astype(int) - b.astype(int)).max(axis=-1) > 2).sum())
+
     for name in ("overhead_image", "wrist_image"):
-        diff = np.abs(images["left"][name].astype(int) - images["right"][name].astype(int))
-        assert diff.max() <= 2, (name, diff.max())
+        assert changed(images["left"][name], images["right"][name]) <= 8, name
     # ... while a pose 10 cm off neutral is visible in both cameras (the check can fail).
     q, v = states["left"]
     q_off = q.copy()
@@ -157,4 +163,4 @@ def test_neutral_posture_and_images_are_the_same_for_both_modes():
     cplant.SetPositions(cctx, q_off)
     off = cam.observe()
     for name in ("overhead_image", "wrist_image"):
-        assert np.abs(off[name].astype(int) - images["left"][name].astype(int)).max() > 50, name
+        assert changed(off[name], images["left"][name]) > 200, name

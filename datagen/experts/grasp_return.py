@@ -53,13 +53,13 @@ class GraspExpertConfig:
     pre_grasp_height: float = 0.06  # m above the grasp along the approach (the first pick)
     descend_time: float = 0.5
     close_time: float = 0.4
-    squeeze_time: float = 0.2
+    squeeze_time: float = 0.1
     lift_height: float = 0.04  # m, straight up off the mat before the carry to the center
     lift_time: float = 0.4
     carry_height: float = 0.06  # m, brick bottom above the mat at the end of the carry back
     lower_time: float = 0.6
     drop_height: float = 0.0015  # m, the brick's bottom above the surface when let go
-    release_time: float = 0.3
+    release_time: float = 0.5  # (the arm settles from the carry before the fingers let go: no side bias)
     retreat_height: float = 0.08
     retreat_time: float = 0.6
     open_margin: float = 0.02  # per side, opening beyond the brick before closing
