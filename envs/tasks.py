@@ -243,7 +243,8 @@ TASKS = TaskRegistry(
             mirror="lcdp.envs.mirror:planar_mirror",
             description="push the block to the center, wait at neutral, push it back to the marker it came from"),
     TaskDef("grasp-return", "lcdp.envs.grasping:GraspScene", "grasp_return", ARM, memory=True,
-            teleop_view=_ARM_VIEW, expert="lcdp.datagen.experts.grasp_return:GraspReturnExpert", deployable=True,
+            teleop_view=_ARM_VIEW, expert="lcdp.datagen.experts.grasp_return:GraspReturnExpert",
+            mirror="lcdp.envs.mirror:arm_mirror", deployable=True,
             description="carry the brick to the center, wait at neutral, carry it back to the mat it came from"),
 )
 

@@ -258,19 +258,23 @@ def test_arm_bindings_and_mapping_drive_an_arm_task_registered_under_another_nam
     task = dataclasses.replace(envs.TASKS["grasp-return"], name="lift-and-carry")  # a plugin's arm task
     writer = DatasetWriter(tmp_path / "g.zarr", task.spec.to_meta())
     operator = open_session(task, meshcat, writer, seed=0, mode="left", cameras=False, log=lambda line: None)
-    assert isinstance(operator.mapping, ArmMapping) and operator.mirrorer is None
+    # (it keeps grasp-return's mirror: tests/test_teleop_mirror.py mirrors an arm demo)
+    assert isinstance(operator.mapping, ArmMapping) and operator.mirrorer is not None
     for binding in B.key_bindings(envs.ARM):  # the arm's keys are the Meshcat buttons
         assert meshcat.GetButtonClicks(binding.label) == 0
-    plan = ([nudge(B.UP, 2)] * 10 + [nudge(B.LOWER, 2)] * 10 + [nudge(B.YAW_PLUS, 2)] * 5 + [cmd(B.GRIPPER)]
+    plan = ([nudge(B.DOWN, 2)] * 10 + [nudge(B.LOWER, 2)] * 10 + [nudge(B.YAW_PLUS, 2)] * 5 + [cmd(B.GRIPPER)]
             + [InputFrame()] * 10 + [cmd(B.SAVE)])
+    lines = []
     s = TeleopSession(operator.env, writer, ScriptedInput(plan), operator.mapping, seed=0, mode="left",
-                      log=lambda line: None, clock=FastClock())
+                      mirrorer=operator.mirrorer, log=lines.append, clock=FastClock())
     for _ in plan:
         s.tick()
+    assert "mirror: episode 0 is not a task success, so it is not mirrored" in lines  # only successes are
     ds = Dataset(tmp_path / "g.zarr")
     assert ds.attrs["task"] == "lift-and-carry"
     p = ds.episode(0)["proprio"]
-    assert p[-1, 0] - p[0, 0] == pytest.approx(-0.10, abs=0.01)  # up = -x (toward the base): 20 nudges of 5 mm
+    # down = +x (away from the base; the view faces the arm): 20 nudges of 5 mm, from neutral toward the center
+    assert p[-1, 0] - p[0, 0] == pytest.approx(0.10, abs=0.01)
     assert p[-1, 2] - p[0, 2] == pytest.approx(-0.10, abs=0.01)  # Q lowers
     R = p[-1, 3:12].reshape(3, 3) @ p[0, 3:12].reshape(3, 3).T
     assert np.degrees(np.arctan2(R[1, 0], R[0, 0])) == pytest.approx(30.0, abs=2.0)  # 10 presses of 3 degrees

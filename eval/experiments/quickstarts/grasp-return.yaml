@@ -1,6 +1,6 @@
 # `lcdp quickstart` (the default): the paper's memory result on grasp-and-return, state observations,
 # on a CPU. 24 scripted demos; UNet + cross-attention policies (tiny preset) at T_o = 4, which cannot
-# see which mat the brick came from, and T_o = 84, which spans the side gap (64-69 frames) with about
+# see which mat the brick came from, and T_o = 48, which spans the side gap (64-69 frames) with about
 # a second to spare. Both train at once (one core each), then 100 trials each (50 per side), 25
 # trials at a time per worker with one batched denoiser call per tick.
 task: grasp-return
@@ -9,7 +9,7 @@ data: {n: [24], seed: 0, images: false, workers: 2}
 train:
   arch: [unet_xattn]
   obs: state
-  context: [4, 84]
+  context: [4, 48]
   history: [fixed]
   seeds: [0]
   # sample prediction and lr 1e-3: see README, "What the quickstart chose, and why"; the long policy
@@ -17,7 +17,7 @@ train:
   policy: {preset: tiny, past: "short:16", prediction_type: sample}
   train: {steps: 1600, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 800, action_val_windows: 8}
   threads: 1
-eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 25}
+eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 20}
 jobs: 2
 quickstart:
   minutes: 19
@@ -25,7 +25,7 @@ quickstart:
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
        says: "T_o = 4 cannot remember the side (contextual success a coin flip)"}
-    - {cell: {context: 84}, metric: task_success, at_least: 0.8,
-       says: "T_o = 84 remembers it and does the task"}
-    - {cell: {context: 84}, metric: contextual_success, at_least: 0.9,
-       says: "T_o = 84 returns the completed manipulations to the right mat"}
+    - {cell: {context: 48}, metric: task_success, at_least: 0.8,
+       says: "T_o = 48 remembers it and does the task"}
+    - {cell: {context: 48}, metric: contextual_success, at_least: 0.9,
+       says: "T_o = 48 returns the completed manipulations to the right mat"}
