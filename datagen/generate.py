@@ -80,6 +80,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
     gaps: list[int] = []
     side_gaps: list[int] = []
     contact_offsets: list[float] = []
+    clipped: list[int] = []  # per kept demo: actions clipped, projected or clamped by diff IK (Env info)
     total = sum(need.values())
     bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
     ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
@@ -112,6 +113,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
                         gaps.append(episode.info["memory_gap"])
                     if "memory_gap_side" in episode.info:
                         side_gaps.append(episode.info["memory_gap_side"])
+                    clipped.append(int(episode.outcome.get("clipped_actions", 0)))
                     if "contact_offset" in episode.info:
                         contact_offsets.append(1000.0 * episode.info["contact_offset"])  # m -> mm
                     writer.add_episode(
@@ -148,6 +150,8 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
         "memory_gap_side": summarize(side_gaps) if side_gaps else None,
         "contact_offset_mm": ({"mean": float(np.mean(contact_offsets)), "median": float(np.median(contact_offsets)),
                                "n": len(contact_offsets)} if contact_offsets else None),
+        "clipped_actions": ({"mean": float(np.mean(clipped)), "max": int(np.max(clipped)), "n": len(clipped)}
+                            if clipped else None),
         "seconds": round(time.time() - started, 1),
     }
 
@@ -172,4 +176,8 @@ def print_summary(summary: dict) -> None:
     if summary.get("contact_offset_mm"):
         c = summary["contact_offset_mm"]
         print(f"  finger contact offset from the brick center: mean {c['mean']:.2f} mm, median {c['median']:.2f} mm")
+    if summary.get("clipped_actions"):
+        c = summary["clipped_actions"]
+        print(f"  clipped actions (workspace, rotation projection, diff IK clamps): mean {c['mean']:.2f} per demo, "
+              f"max {c['max']}")
     print(json.dumps(summary))

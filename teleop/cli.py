@@ -21,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = (
         "Collect demonstrations by keyboard or gamepad in Meshcat. Open the printed `Meshcat: URL` in a "
         "browser, move to start recording, Enter to save. Demos of a task with a mirror "
-        f"({mirrored}) are mirrored into the other mode after each save and the mirror is kept if it succeeds."
+        f"({mirrored}) are mirrored into the other mode after each save of a successful demo, and the mirror is "
+        "kept if it succeeds too."
     )
     parser.epilog = help_text()
     parser.add_argument("task", choices=lcdp.envs.TASKS.names(), help="the task to demonstrate")

@@ -2,8 +2,10 @@
 
 A task is mirrored when its TaskDef gives a `Mirror` (`TaskDef.mirror_for(scene)`, see
 `lcdp.envs.mirror`): push-and-return reflects across x = 0, so a demo from the left spawn marker
-becomes one from the right. A task without one (push-T, whose goal T at 45 degrees would face the
-wrong way reflected) keeps its demos as they are.
+becomes one from the right; grasp-and-return reflects across y = 0, so a demo from the left mat
+becomes one from the right mat. A task without one (push-T, whose goal T at 45 degrees would face
+the wrong way reflected) keeps its demos as they are. The session mirrors only demos that are a task
+success.
 
 The replay runs in its own `Env` with cameras (no Meshcat), so observations are re-rendered, and it
 runs until the task monitor says the episode is over or the original's number of steps is used.

@@ -3,7 +3,8 @@
 One `tick()` is one policy step:
   1. poll the input source (Meshcat or scripted) and print what it reports (tabs, gamepad);
   2. with no browser tab connected, do nothing else (the episode is paused, not advanced);
-  3. episode commands: save (write the episode, then mirror it), discard (retry the same seed),
+  3. episode commands: save (write the episode, then mirror it if it is a task success), discard
+     (retry the same seed),
      reset (a new seed), quit;
   4. the mapping turns nudges and stick into the new target; the first move starts recording;
   5. while recording: keep (o_t, a_t), step the env by one control period (simulation and
