@@ -160,8 +160,10 @@ task:
   wsg_opening_range: [0.0, 0.110]   # q_right - q_left
   # The neutral joint configuration (one fixed configuration for both
   # modes): planar (q1 = q3 = q5 = q7 = 0, so it is its own mirror image),
-  # gripper pointing straight down (q2 - q4 + q6 = pi), raised and pulled
-  # back from the mats so it does not block the overhead camera's view.
+  # gripper pointing straight down (q2 - q4 + q6 = pi), the grasp frame at
+  # (0.453, 0, 0.174): close above the center, so the moves to and from it
+  # are short, and 10 cm short of it in x, so the overhead camera still sees
+  # the whole brick at the center past the wrist.
   q_neutral: [0.0, 0.45, 0.0, -1.95, 0.0, 0.741592653589793, 0.0]
   # Home = q_neutral with the gripper open; X_W_home is the grasp frame's
   # pose there (forward kinematics of q_neutral).
@@ -177,7 +179,7 @@ task:
   name: grasp-return
   modes: [left, right]
   control_rate: 10.0              # Hz, policy rate
-  # 60 s: the scripted expert needs 13-16 s (two pick-and-places, the trip
+  # 60 s: the scripted expert needs 8-12.5 s (two pick-and-places, the trip
   # to neutral and the wait there); the rest is slack for policies.
   time_limit: 60.0
   object_model: brick

@@ -1,8 +1,9 @@
 # `lcdp quickstart` (the default): the paper's memory result on grasp-and-return, state observations,
 # on a CPU. 24 scripted demos; UNet + cross-attention policies (tiny preset) at T_o = 4, which cannot
-# see which mat the brick came from, and T_o = 48, which spans the side gap (64-69 frames) with about
-# a second to spare. Both train at once (one core each), then 100 trials each (50 per side), 25
-# trials at a time per worker with one batched denoiser call per tick.
+# see which mat the brick came from, and T_o = 48, the paper's longest grasp-and-return context and
+# the smallest of its contexts {4, 8, 16, 20, 24, 48} that spans the demos' side gap (34-41 frames).
+# Both train at once (one core each), then 100 trials each (50 per side, 20 s each: the demos take
+# 8-12.5 s), 25 trials at a time per worker with one batched denoiser call per tick.
 task: grasp-return
 out: runs/quickstart
 data: {n: [24], seed: 0, images: false, workers: 2}
@@ -20,12 +21,12 @@ train:
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 20}
 jobs: 2
 quickstart:
-  minutes: 19
+  minutes: 15
   gap: memory_gap_side
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
        says: "T_o = 4 cannot remember the side (contextual success a coin flip)"}
-    - {cell: {context: 48}, metric: task_success, at_least: 0.8,
+    - {cell: {context: 48}, metric: task_success, at_least: 0.85,
        says: "T_o = 48 remembers it and does the task"}
     - {cell: {context: 48}, metric: contextual_success, at_least: 0.9,
        says: "T_o = 48 returns the completed manipulations to the right mat"}
