@@ -237,6 +237,7 @@ _ARM_VIEW = TeleopView(eye=(1.30, 0.0, 0.85), target=(0.45, 0.0, 0.05), status_l
 
 TASKS = TaskRegistry(
     TaskDef("push-t", "lcdp.envs.pushing:PushTScene", "push_t", PUSHER, memory=False, teleop_view=_PUSHING_VIEW,
+            expert="lcdp.datagen.experts.push_t:PushTExpert",
             description="push the T block onto its goal pose (>= 95% of the goal covered)"),
     TaskDef("push-return", "lcdp.envs.pushing:PushReturnScene", "push_return", PUSHER, memory=True,
             teleop_view=_PUSHING_VIEW, expert="lcdp.datagen.experts.push_return:PushReturnExpert",
