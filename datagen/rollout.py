@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lcdp.datagen.dataset import IMAGE_KEYS, LOWDIM_KEYS
+from lcdp.envs.monitor import COVERAGE_KEYS
 
 
 @dataclass
@@ -58,8 +59,7 @@ def episode_record(info: dict) -> dict:
     """The outcome kept with a recorded episode, from an `Env` step's info (the monitor's one outcome)."""
     record = {k: info[k] for k in ("task_success", "manipulation_completion", "events", "failure_reason",
                                    "clipped_actions")}
-    if "coverage" in info:
-        record["coverage"] = info["coverage"]
+    record.update({key: info[key] for key in COVERAGE_KEYS if key in info})
     record["duration"] = info["t"]
     return record
 

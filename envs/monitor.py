@@ -118,13 +118,16 @@ class MemoryTaskMonitor:
 
 @dataclass
 class CoverageMonitor:
-    """push-T: success once the object covers at least `fraction` of the goal region."""
+    """push-T: success once the object covers at least `fraction` of the goal region's area, seen at a
+    policy step; the episode ends then (or when the object leaves the table, or at the time limit).
+    `coverage` is the fraction covered at the last step seen, `max_coverage` the largest seen."""
 
     goal: shapely.Polygon
     fraction: float
     mode: str = "default"
     events: list[Event] = field(default_factory=list)
     coverage: float = 0.0
+    max_coverage: float = 0.0
     dropped: bool = False
 
     def update(self, t: float, *, object_polygon: shapely.Polygon, dropped: bool) -> None:
@@ -135,6 +138,7 @@ class CoverageMonitor:
             self.events.append(Event("dropped", t))
             return
         self.coverage = float(object_polygon.intersection(self.goal).area / self.goal.area)
+        self.max_coverage = max(self.max_coverage, self.coverage)
         if self.coverage >= self.fraction:
             self.events.append(Event("goal", t, f"coverage {self.coverage:.3f}"))
 
@@ -159,9 +163,12 @@ class CoverageMonitor:
             "task_success": self.task_success,
             "manipulation_completion": self.manipulation_completion,
             "coverage": round(self.coverage, 4),
+            "max_coverage": round(self.max_coverage, 4),
             "events": [e.to_dict() for e in self.events],
         }
 
+
+COVERAGE_KEYS = ("coverage", "max_coverage")  # what a coverage task's outcome adds, kept in every record
 
 FAILURE_REASONS = ("timeout", "wrong_side", "skipped_neutral", "dropped", "invalid_action", "simulator_error")
 

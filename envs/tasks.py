@@ -114,7 +114,12 @@ class TaskDef:
     @property
     def modes(self) -> tuple[str, ...]:
         """The spawn modes, read from the scenario file (no scene is built)."""
-        return tuple(_task_block(str(self.scenario_path()))["modes"])
+        return tuple(self.constants["modes"])
+
+    @property
+    def constants(self) -> dict:
+        """The scenario file's `task:` block (modes, markers, thresholds, time limit...), read without Drake."""
+        return dict(_task_block(str(self.scenario_path())))
 
     @property
     def has_expert(self) -> bool:

@@ -88,6 +88,6 @@ def best_of(task: str, summaries: list[dict], out: Path) -> dict:
     by task success (ties: the later name)."""
     best = max(summaries, key=lambda s: (s["metrics"]["task_success"]["rate"], s["policy"]))
     final = {"task": task, "checkpoints": summaries, "best": best["policy"], "metrics": best["metrics"],
-             "per_mode": best["per_mode"]}
+             "per_mode": best["per_mode"], **({"coverage": best["coverage"]} if "coverage" in best else {})}
     (Path(out) / "summary.json").write_text(json.dumps(final, indent=2))
     return final

@@ -48,8 +48,27 @@ def metrics(records: list[dict], memory_task: bool) -> dict:
     return out
 
 
-def summarize(task: str, records: list[dict], memory_task: bool, **extra) -> dict:
-    """summary.json: overall metrics and a per-mode breakdown (SPEC §9)."""
+def coverage_summary(records: list[dict], threshold: float | None) -> dict | None:
+    """Goal coverage over the trials that record it (push-T): the mean final coverage, the mean of each
+    trial's largest coverage, and diffusion_policy's push-T score, the mean over trials of
+    min(1, largest coverage / success threshold). None when no trial records a coverage."""
+    covered = [r for r in records if r.get("coverage") is not None]
+    if not covered:
+        return None
+    final = [float(r["coverage"]) for r in covered]
+    largest = [float(r.get("max_coverage", r["coverage"])) for r in covered]
+    out = {"n": len(covered), "final_mean": round(sum(final) / len(final), 4),
+           "max_mean": round(sum(largest) / len(largest), 4)}
+    if threshold:
+        out["threshold"] = threshold
+        out["score_mean"] = round(sum(min(1.0, c / threshold) for c in largest) / len(largest), 4)
+    return out
+
+
+def summarize(task: str, records: list[dict], memory_task: bool, coverage_threshold: float | None = None,
+              **extra) -> dict:
+    """summary.json: overall metrics and a per-mode breakdown (SPEC §9), and the goal coverage of
+    tasks whose trials record one (push-T)."""
     by_mode = defaultdict(list)
     for r in records:
         by_mode[r["mode"]].append(r)
@@ -63,6 +82,7 @@ def summarize(task: str, records: list[dict], memory_task: bool, **extra) -> dic
         "metrics": metrics(records, memory_task),
         "per_mode": {m: metrics(rs, memory_task) for m, rs in sorted(by_mode.items())},
         "failure_reasons": dict(sorted(reasons.items())),
+        **({"coverage": coverage} if (coverage := coverage_summary(records, coverage_threshold)) else {}),
         **extra,
     }
 
@@ -83,6 +103,11 @@ def markdown_table(summary: dict) -> str:
         row = [format_rate(summary["metrics"][name])]
         row += [format_rate(pm[name]) for pm in summary["per_mode"].values()]
         lines.append(f"| {name.replace('_', ' ')} | " + " | ".join(row) + " |")
+    if summary.get("coverage"):
+        c = summary["coverage"]
+        lines += ["", f"Goal coverage over {c['n']} trials: final {c['final_mean']:.3f} on average, largest "
+                  f"{c['max_mean']:.3f}" + (f"; score {c['score_mean']:.3f} (mean of min(1, largest / "
+                                             f"{c['threshold']}))" if "score_mean" in c else "")]
     if summary.get("failure_reasons"):
         lines += ["", "Failures: " + ", ".join(f"{k} {v}" for k, v in summary["failure_reasons"].items())]
     return "\n".join(lines) + "\n"

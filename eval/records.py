@@ -61,7 +61,9 @@ def write_summary(out: Path, task: str, records: list[dict], **extra) -> dict:
     from lcdp.envs import get_task
 
     records = sorted(records, key=lambda r: r["trial"])
-    summary = summarize(task, records, get_task(task).memory, **extra)
+    task_def = get_task(task)
+    summary = summarize(task, records, task_def.memory, coverage_threshold=task_def.constants.get("success_fraction"),
+                        **extra)
     offsets = [r["contact_offset_mm"] for r in records if r.get("contact_offset_mm") is not None]
     if offsets:
         import numpy as np

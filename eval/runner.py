@@ -25,7 +25,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 import lcdp.envs
-from lcdp.envs.monitor import episode_outcome
+from lcdp.envs.monitor import COVERAGE_KEYS, episode_outcome
 from lcdp.envs.scene import rgb
 
 @dataclass(frozen=True)
@@ -131,7 +131,7 @@ class ClosedLoop:
             "seed": trial.seed,
             "mode": trial.mode,
             **{key: outcome[key] for key in ("task_success", "manipulation_completion", "events", "failure_reason")},
-            **({"coverage": outcome["coverage"]} if "coverage" in outcome else {}),
+            **{key: outcome[key] for key in COVERAGE_KEYS if key in outcome},
             "sim_time": round(self.context.get_time(), 3),
             "wall_time": round(time.time() - started, 3),
             "initial_condition": ic.to_dict(),

@@ -55,17 +55,27 @@ def test_every_built_in_task_builds_its_scene_and_its_facts_come_from_it(name):
     assert task.robot == (ARM if scene.spec.dims["action"] == 13 else PUSHER)
 
 
-def test_built_in_tasks_are_complete_and_datagen_offers_those_with_an_expert():
+@pytest.fixture
+def without_expert():
+    """push-T with no scripted expert, registered at run time."""
+    task = TASKS.register(dataclasses.replace(TASKS["push-t"], name="push-t-by-hand", expert=None))
+    try:
+        yield task
+    finally:
+        TASKS.unregister(task.name)
+
+
+def test_built_in_tasks_are_complete_and_datagen_offers_those_with_an_expert(without_expert):
     assert set(BUILT_IN_DIMS) <= set(TASKS)
-    assert TASKS.names(lambda t: t.has_expert)[:2] == ["push-return", "grasp-return"]
-    assert "push-t" not in TASKS.names(lambda t: t.has_expert)
+    assert TASKS.names(lambda t: t.has_expert)[:3] == ["push-t", "push-return", "grasp-return"]
+    assert without_expert.name not in TASKS.names(lambda t: t.has_expert)
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     assert "{" + ",".join(TASKS.names(lambda t: t.has_expert)) + "}" in parser.format_usage()
     for name in TASKS.names(lambda t: t.has_expert):
         assert parser.parse_args([name]).task == name
     with pytest.raises(SystemExit):
-        parser.parse_args(["push-t"])
+        parser.parse_args([without_expert.name])
 
 
 def test_a_task_derived_from_a_built_in_one_builds_its_scene_and_its_expert_succeeds(push_return_copy):
@@ -131,9 +141,9 @@ def test_references_resolve_and_a_reference_without_a_colon_is_refused():
         resolve("no_colon")
 
 
-def test_a_task_without_an_expert_is_refused_by_datagen(tmp_path):
+def test_a_task_without_an_expert_is_refused_by_datagen(tmp_path, without_expert):
     with pytest.raises(ValueError, match="no scripted expert.*push-return"):
-        generate("push-t", 2, tmp_path / "t.zarr", progress=False)
+        generate(without_expert.name, 2, tmp_path / "t.zarr", progress=False)
     assert not (tmp_path / "t.zarr").exists()
 
 

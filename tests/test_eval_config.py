@@ -71,10 +71,18 @@ def test_merge_needs_an_output_and_a_shard():
     assert proc.returncode == 2 and "SHARD" in proc.stderr
 
 
-def test_an_expert_task_without_expert_is_refused_with_a_message(tmp_path):
-    no_expert = TASKS.names(where=lambda t: not t.has_expert)[0]
-    proc = lcdp("eval", no_expert, "--policy", "expert", "--trials", "1", "--out", str(tmp_path), check=False)
-    assert proc.returncode == 2 and "has no scripted expert" in proc.stderr and "Traceback" not in proc.stderr
+def test_an_expert_task_without_expert_is_refused_with_a_message(tmp_path, capsys):
+    import dataclasses
+
+    from lcdp.cli import main
+
+    task = TASKS.register(dataclasses.replace(TASKS["push-t"], name="push-t-by-hand", expert=None))
+    try:
+        code = main(["eval", task.name, "--policy", "expert", "--trials", "1", "--out", str(tmp_path)])
+    finally:
+        TASKS.unregister(task.name)
+    err = capsys.readouterr().err
+    assert code == 2 and "has no scripted expert" in err and "Traceback" not in err
 
 
 def test_a_task_defined_outside_lcdp_evaluates(tmp_path):

@@ -28,6 +28,14 @@ Config (YAML; the shipped grids are in eval/experiments/sweeps/):
 
 `policy.past: short:K` gives the cells with T_o <= K full past prediction (they predict all T_o past
 actions); `policy.min_context` applies to the variable-history cells only.
+
+`groups:` (optional) makes the grid a union of named groups, each the `train:` grid with some of its
+keys replaced (its `policy:` and `train:` merged into the shared ones), e.g. the naive cells and one
+variable-history cell with short past prediction:
+    groups:
+      naive: {}
+      vht: {context: [20], history: [progressive], policy: {past: "short:2", min_context: 2}}
+Every group runs at every data scale; its cells' names start with the group's name.
 """
 
 from __future__ import annotations
@@ -148,18 +156,22 @@ class SweepConfig:
     train: TrainGrid = field(default_factory=TrainGrid)
     eval: EvalGrid = field(default_factory=EvalGrid)
     jobs: int = 1
+    groups: dict[str, TrainGrid] | None = None  # None: `train` is the one group
+
+    def grid(self, group: str | None) -> TrainGrid:
+        return self.train if group is None else self.groups[group]
 
     @classmethod
     def from_dict(cls, d: dict) -> "SweepConfig":
-        known = {"task", "out", "data", "train", "eval", "jobs"}
+        known = {"task", "out", "data", "train", "eval", "jobs", "groups"}
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown sweep config keys {sorted(unknown)} (known: {sorted(known)})")
         if "task" not in d or "out" not in d:
             raise ValueError("a sweep config needs `task` and `out`")
 
-        def build(klass, section, listed):
-            values = dict(d.get(section) or {})
+        def build(klass, section, listed, values=None):
+            values = dict((d.get(section) if values is None else values) or {})
             names = {f.name for f in dataclasses.fields(klass)}
             bad = set(values) - names
             old_keys, where_now = _MOVED.get(section, ((), ""))
@@ -176,9 +188,18 @@ class SweepConfig:
         from lcdp.envs import get_task
 
         get_task(d["task"])  # an unknown task fails here, listing the known ones
+        axes = ["arch", "obs", "context", "history", "seeds"]
+        groups = d.get("groups")
+        if groups is not None and (not isinstance(groups, dict) or not groups
+                                   or not all(isinstance(g, dict) for g in groups.values())):
+            raise ValueError("sweep `groups` must map group names to mappings of `train:` keys")
+        base = dict(d.get("train") or {})
+        merged = {str(name): {**base, **g, **{k: {**(base.get(k) or {}), **(g.get(k) or {})}
+                                              for k in ("policy", "train")}} for name, g in (groups or {}).items()}
         config = cls(task=d["task"], out=str(d["out"]), data=build(DataGrid, "data", ["n"]),
-                     train=build(TrainGrid, "train", ["arch", "obs", "context", "history", "seeds"]),
-                     eval=build(EvalGrid, "eval", []), jobs=int(d.get("jobs", 1)))
+                     train=build(TrainGrid, "train", axes), eval=build(EvalGrid, "eval", []),
+                     jobs=int(d.get("jobs", 1)),
+                     groups={name: build(TrainGrid, f"groups.{name}", axes, g) for name, g in merged.items()} or None)
         if config.jobs < 1:
             raise ValueError("jobs must be at least 1")
         if config.eval.checkpoints not in ("all", "latest"):
@@ -203,17 +224,22 @@ class Cell:
     context: int
     history: str
     seed: int
+    group: str | None = None
 
     @property
     def name(self) -> str:
-        return f"n{self.data}-{self.arch}-{self.obs}-T{self.context}-{self.history}-s{self.seed}"
+        group = f"{self.group}-" if self.group else ""
+        return f"{group}n{self.data}-{self.arch}-{self.obs}-T{self.context}-{self.history}-s{self.seed}"
 
 
 def cells(config: SweepConfig) -> list[Cell]:
-    t = config.train
-    return [Cell(config.task, n, arch, obs, context, history, seed)
-            for n, arch, obs, context, history, seed in itertools.product(config.data.n, t.arch, t.obs, t.context,
-                                                                          t.history, t.seeds)]
+    out = []
+    for group in config.groups or [None]:
+        t = config.grid(group)
+        out += [Cell(config.task, n, arch, obs, context, history, seed, group)
+                for n, arch, obs, context, history, seed in itertools.product(config.data.n, t.arch, t.obs,
+                                                                              t.context, t.history, t.seeds)]
+    return out
 
 
 def _lcdp() -> list[str]:
@@ -236,8 +262,8 @@ def datagen_command(config: SweepConfig, n: int) -> list[str]:
 
 
 def cell_run_config(config: SweepConfig, cell: Cell) -> RunConfig:
-    """The cell's training config: the grid's shared fields, then the cell's axes, data and folder."""
-    t = config.train
+    """The cell's training config: its group's shared fields, then the cell's axes, data and folder."""
+    t = config.grid(cell.group)
     policy = {**t.policy, "arch": cell.arch, "obs": cell.obs, "context": cell.context}
     past = policy.get("past", "full")
     if past != "full" and cell.context <= parse_past(past, MAX_CONTEXT):
@@ -308,8 +334,9 @@ def cell_result(config: SweepConfig, cell: Cell) -> dict | None:
     summary = json.loads(summary_path.read_text())
     best = summary.get("best", summary.get("policy"))
     return {"task": cell.task, "arch": cell.arch, "obs": cell.obs, "context": cell.context, "data": cell.data,
-            "history": cell.history, "seed": cell.seed, "best_checkpoint": best, "metrics": summary["metrics"],
-            "per_mode": summary.get("per_mode")}
+            "history": cell.history, "seed": cell.seed, **({"group": cell.group} if cell.group else {}),
+            "best_checkpoint": best, "metrics": summary["metrics"], "per_mode": summary.get("per_mode"),
+            **({"coverage": summary["coverage"]} if "coverage" in summary else {})}
 
 
 def collect(config: SweepConfig, seconds: float | None = None) -> dict:
@@ -332,11 +359,16 @@ def collect(config: SweepConfig, seconds: float | None = None) -> dict:
                 f.write(f"{r['task']},{r['data']},{r['arch']},{r['obs']},{r['context']},{r['history']},{r['seed']},"
                         f"{m},{v['k']},{v['n']},{v['rate']},{lo},{hi}\n")
     present = [m for m in names if any(m in r["metrics"] for r in results)]
-    lines = ["| data | arch | obs | T_o | history | seed | " + " | ".join(m.replace("_", " ") for m in present) + " |",
-             "|---" * (6 + len(present)) + "|"]
+    covered = any("coverage" in r for r in results)  # push-T: the mean final coverage and the score
+    lines = ["| data | arch | obs | T_o | history | seed | " + " | ".join(m.replace("_", " ") for m in present)
+             + (" | mean coverage | score" if covered else "") + " |",
+             "|---" * (6 + len(present) + 2 * covered) + "|"]
     for r in results:
+        coverage = r.get("coverage") or {}
         lines.append(f"| {r['data']} | {r['arch']} | {r['obs']} | {r['context']} | {r['history']} | {r['seed']} | "
-                     + " | ".join(format_rate(r["metrics"][m]) for m in present) + " |")
+                     + " | ".join(format_rate(r["metrics"][m]) for m in present)
+                     + (f" | {coverage.get('final_mean', '-')} | {coverage.get('score_mean', '-')}" if covered else "")
+                     + " |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     if results:
         from lcdp.eval.experiments.report import report

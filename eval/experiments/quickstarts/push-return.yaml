@@ -1,0 +1,34 @@
+# `lcdp quickstart --task push-return`: the paper's memory result on push-and-return, state
+# observations, on a CPU. 48 scripted demos (24 per side, the paper's N); UNet + cross-attention
+# policies (tiny preset) at T_o = 4, which cannot see which marker the block came from when it must
+# act on it, and T_o = 32, the smallest of the paper's push-and-return contexts that spans the memory
+# gap (G = 21 frames). Both train at once (one core each), then 100 trials each (50 per side), 25
+# trials at a time per worker with one batched denoiser call per tick.
+task: push-return
+out: runs/quickstart-push-return
+data: {n: [48], seed: 0, images: false, workers: 2}
+train:
+  arch: [unet_xattn]
+  obs: state
+  context: [4, 32]
+  history: [fixed]
+  seeds: [0]
+  # sample prediction and lr 1e-3 as in the grasp-and-return quickstart (README, "What the quickstart
+  # chose, and why"); the long policy predicts 16 past actions
+  policy: {preset: tiny, past: "short:16", prediction_type: sample}
+  train: {steps: 1600, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 800, action_val_windows: 8}
+  threads: 1
+eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 35}
+jobs: 2
+quickstart:
+  minutes: 30
+  gap: memory_gap
+  claims:
+    - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
+       says: "T_o = 4 cannot remember the side (contextual success a coin flip)"}
+    - {cell: {context: 4}, metric: manipulation_completion, at_least: 0.8,
+       says: "T_o = 4 still pushes the block to the center and back"}
+    - {cell: {context: 32}, metric: contextual_success, at_least: 0.9,
+       says: "T_o = 32 returns the completed manipulations to the right marker"}
+    - {cell: {context: 32}, metric: task_success, at_least: 0.7,
+       says: "T_o = 32 remembers the side and does the task"}
