@@ -21,7 +21,8 @@ def test_every_built_in_quickstart_is_a_valid_sweep_with_claims_on_its_cells(pat
     names = [{"context": c.context, "data": c.data, "history": c.history, "arch": c.arch} for c in cells(quickstart.sweep)]
     assert quickstart.claims
     for claim in quickstart.claims:
-        assert sum(all(n.get(k) == v for k, v in claim.cell.items()) for n in names) == 1, claim
+        for selector in (claim.cell, claim.versus or claim.cell):
+            assert sum(all(n.get(k) == v for k, v in selector.items()) for n in names) == 1, claim
 
 
 def test_overrides_reach_every_cell_and_the_batch_follows_the_trials(tmp_path):
@@ -56,3 +57,18 @@ def test_claims_judge_rates_and_intervals():
     assert line.endswith(": NO") and "17/20" in line
     with pytest.raises(ValueError, match="exactly one"):
         qs.Claim(cell={}, metric="task_success", says="x")
+
+
+def test_a_claim_versus_another_cell_judges_the_difference():
+    cells = [{"context": 2, "metrics": {"task_success": rate(12, 20)}},
+             {"context": 20, "metrics": {"task_success": rate(7, 20)}}]
+    drop = qs.Claim(cell={"context": 2}, versus={"context": 20}, metric="task_success", at_least=0.2, says="drop")
+    assert drop.line(cells).endswith(": yes") and "12/20" in drop.line(cells) and "7/20" in drop.line(cells)
+    assert not qs.Claim(cell={"context": 2}, versus={"context": 20}, metric="task_success", at_least=0.3,
+                        says="").line(cells).endswith(": yes")
+    assert qs.Claim(cell={"context": 20}, versus={"context": 2}, metric="task_success", at_least=-0.3,
+                    says="").line(cells).endswith(": yes")
+    assert "no single cell" in qs.Claim(cell={"context": 2}, versus={"context": 5}, metric="task_success",
+                                        at_least=0.0, says="").line(cells)
+    with pytest.raises(ValueError, match="needs at_least"):
+        qs.Claim(cell={}, versus={}, metric="task_success", contains=0.5, says="x")

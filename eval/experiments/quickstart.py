@@ -41,23 +41,31 @@ def quickstart_file(task: str, obs: str) -> Path:
 @dataclass(frozen=True)
 class Claim:
     """One check of the finding on one cell: its `metric` is at least `at_least`, or its 95% interval
-    contains `contains` (an undefined metric, with no trial to compute it on, passes `contains`)."""
+    contains `contains` (an undefined metric, with no trial to compute it on, passes `contains`). With
+    `versus` (another cell's selector) the claim compares two cells: the cell's rate minus the other's
+    is at least `at_least`."""
 
     cell: dict
     metric: str
     says: str
     at_least: float | None = None
     contains: float | None = None
+    versus: dict | None = None
 
     def __post_init__(self):
         if (self.at_least is None) == (self.contains is None):
             raise ValueError(f"quickstart claim {self.says!r}: give exactly one of at_least, contains")
+        if self.versus is not None and self.at_least is None:
+            raise ValueError(f"quickstart claim {self.says!r}: a claim `versus` another cell needs at_least")
 
-    def selects(self, cell: dict) -> bool:
-        return all(cell.get(key) == value for key, value in self.cell.items())
+    def selects(self, cell: dict, selector: dict | None = None) -> bool:
+        return all(cell.get(key) == value for key, value in (selector or self.cell).items())
 
-    def holds(self, metrics: dict) -> bool:
+    def holds(self, metrics: dict, other: dict | None = None) -> bool:
         m = metrics.get(self.metric)
+        if other is not None:
+            o = other.get(self.metric)
+            return bool(m and o and m["n"] and o["n"]) and m["rate"] - o["rate"] >= self.at_least
         if m is None or m["n"] == 0:
             return self.contains is not None
         if self.at_least is not None:
@@ -65,14 +73,21 @@ class Claim:
         return m["ci95"][0] <= self.contains <= m["ci95"][1]
 
     def line(self, cells: list[dict]) -> str:
-        chosen = [c for c in cells if self.selects(c)]
-        if len(chosen) != 1:
-            return f"  {self.says}: no single cell matches {self.cell} ({len(chosen)} do)"
-        metrics = chosen[0]["metrics"]
-        rule = f">= {self.at_least}" if self.at_least is not None else f"interval contains {self.contains}"
+        picked = []
+        for selector in (self.cell, self.versus) if self.versus is not None else (self.cell,):
+            chosen = [c for c in cells if self.selects(c, selector)]
+            if len(chosen) != 1:
+                return f"  {self.says}: no single cell matches {selector} ({len(chosen)} do)"
+            picked.append(chosen[0]["metrics"])
+        metrics, other = picked[0], (picked[1] if len(picked) > 1 else None)
+        verdict = "yes" if self.holds(metrics, other) else "NO"
+        name = self.metric.replace("_", " ")
         shown = format_rate(metrics[self.metric]) if self.metric in metrics else "undefined"
-        verdict = "yes" if self.holds(metrics) else "NO"
-        return f"  {self.says}: {self.metric.replace('_', ' ')} {shown} ({rule}): {verdict}"
+        if other is not None:
+            theirs = format_rate(other[self.metric]) if self.metric in other else "undefined"
+            return f"  {self.says}: {name} {shown} vs {theirs} (difference >= {self.at_least}): {verdict}"
+        rule = f">= {self.at_least}" if self.at_least is not None else f"interval contains {self.contains}"
+        return f"  {self.says}: {name} {shown} ({rule}): {verdict}"
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,8 @@ train:
   seeds: [0]
   # sample prediction and lr 1e-3 as in the grasp-and-return quickstart (README, "What the quickstart
   # chose, and why"); the long policy predicts 16 past actions
-  policy: {preset: tiny, past: "short:16", prediction_type: sample}
-  train: {steps: 1600, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 800, action_val_windows: 8}
+  policy: {preset: tiny, past: "short:16", prediction_type: sample, norm_min_half: 0.005}
+  train: {steps: 4000, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 2000, action_val_windows: 8}
   threads: 1
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 35}
 jobs: 2
