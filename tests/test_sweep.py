@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lcdp.eval.experiments.sweep import SweepConfig, cells, print_commands
+from lcdp.eval.experiments.sweep import SweepConfig, cell_run_config, cells, print_commands
 from lcdp.policy.config import PolicyConfig, RunConfig, TrainConfig
 from lcdp.tests.helpers import run_lcdp
 
@@ -113,3 +113,45 @@ def test_example_grids_load_and_expand(tmp_path):
         for cell in cells(config):
             loaded = RunConfig.from_yaml(tmp_path / path.stem / "cells" / cell.name / "train.yaml")
             assert loaded.policy.context == cell.context and loaded.train.history == cell.history
+
+
+def test_groups_are_the_train_grid_with_their_changes(tmp_path):
+    """A union of groups: each replaces some axes of `train:` and merges its policy / train fields."""
+    grid = {"task": "push-t", "out": str(tmp_path), "data": {"n": [4, 8]},
+            "train": {"obs": "state", "context": [2, 20], "policy": {"preset": "tiny", "prediction_type": "sample"},
+                      "train": {"steps": 30, "warmup_steps": 3}},
+            "groups": {"naive": {}, "vht": {"context": [20], "history": ["progressive"],
+                                            "policy": {"past": "short:2", "min_context": 2}, "train": {"steps": 40}}}}
+    config = SweepConfig.from_dict(grid)
+    names = [c.name for c in cells(config)]
+    assert names == [f"naive-n{n}-unet_xattn-state-T{t}-fixed-s0" for n in (4, 8) for t in (2, 20)] + [
+        f"vht-n{n}-unet_xattn-state-T20-progressive-s0" for n in (4, 8)]
+    runs = {c.name: cell_run_config(config, c) for c in cells(config)}
+    naive, vht = runs["naive-n4-unet_xattn-state-T20-fixed-s0"], runs["vht-n4-unet_xattn-state-T20-progressive-s0"]
+    assert (naive.policy.past, naive.policy.min_context, naive.train.steps) == ("full", None, 30)
+    assert (vht.policy.past, vht.policy.min_context, vht.train.steps, vht.train.history) == ("short:2", 2, 40,
+                                                                                             "progressive")
+    assert vht.policy.prediction_type == naive.policy.prediction_type == "sample"  # shared fields stay
+    assert vht.train.out.endswith("cells/vht-n4-unet_xattn-state-T20-progressive-s0/train")
+    with pytest.raises(ValueError, match="groups.vht"):
+        SweepConfig.from_dict({**grid, "groups": {"vht": {"contexts": [20]}}})
+    with pytest.raises(ValueError, match="must map group names"):
+        SweepConfig.from_dict({**grid, "groups": []})
+
+
+def test_collect_shows_the_push_t_coverage_of_each_cell(tmp_path):
+    from lcdp.eval.experiments.sweep import cell_folder, collect
+    from lcdp.eval.metrics import rate
+
+    config = SweepConfig.from_dict({"task": "push-t", "out": str(tmp_path), "data": {"n": [4]},
+                                    "train": {"obs": "state", "context": [2, 20], "policy": {"preset": "tiny"}}})
+    for cell, (k, final, score) in zip(cells(config), [(3, 0.71, 0.8), (1, 0.52, 0.6)]):
+        summary = {"policy": "latest", "metrics": {"task_success": rate(k, 10)}, "per_mode": {},
+                   "coverage": {"n": 10, "final_mean": final, "max_mean": final, "threshold": 0.95, "score_mean": score}}
+        (cell_folder(config, cell) / "eval").mkdir(parents=True)
+        (cell_folder(config, cell) / "eval" / "summary.json").write_text(json.dumps(summary))
+    table = collect(config)
+    assert [c["coverage"]["final_mean"] for c in table["cells"]] == [0.71, 0.52]
+    lines = (tmp_path / "results.md").read_text().splitlines()
+    assert lines[0].endswith("| task success | mean coverage | score |")
+    assert lines[2].endswith("| 0.71 | 0.8 |") and lines[3].endswith("| 0.52 | 0.6 |")
