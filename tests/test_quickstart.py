@@ -70,5 +70,9 @@ def test_a_claim_versus_another_cell_judges_the_difference():
                     says="").line(cells).endswith(": yes")
     assert "no single cell" in qs.Claim(cell={"context": 2}, versus={"context": 5}, metric="task_success",
                                         at_least=0.0, says="").line(cells)
+    covered = [{**c, "coverage": {"n": 20, "score_mean": score}} for c, score in zip(cells, (0.61, 0.72))]
+    score = qs.Claim(cell={"context": 20}, versus={"context": 2}, metric="coverage_score", at_least=0.1, says="s")
+    assert score.line(covered).endswith("coverage score 0.720 (n = 20) vs 0.610 (n = 20) (difference >= 0.1): yes")
+    assert "undefined" in score.line(cells) and score.line(cells).endswith(": NO")  # cells without coverage
     with pytest.raises(ValueError, match="needs at_least"):
         qs.Claim(cell={}, versus={}, metric="task_success", contains=0.5, says="x")

@@ -43,7 +43,8 @@ class Claim:
     """One check of the finding on one cell: its `metric` is at least `at_least`, or its 95% interval
     contains `contains` (an undefined metric, with no trial to compute it on, passes `contains`). With
     `versus` (another cell's selector) the claim compares two cells: the cell's rate minus the other's
-    is at least `at_least`."""
+    is at least `at_least`. `metric: coverage_score` is a push-T cell's coverage score (its mean of
+    min(1, largest coverage / threshold), README "The push-T metric"), a number without an interval."""
 
     cell: dict
     metric: str
@@ -70,7 +71,16 @@ class Claim:
             return self.contains is not None
         if self.at_least is not None:
             return m["rate"] >= self.at_least
-        return m["ci95"][0] <= self.contains <= m["ci95"][1]
+        return m["ci95"] is not None and m["ci95"][0] <= self.contains <= m["ci95"][1]
+
+    @staticmethod
+    def metrics_of(cell: dict) -> dict:
+        """A sweep cell's metrics, with its coverage score as `coverage_score` where it has one."""
+        coverage = cell.get("coverage") or {}
+        if "score_mean" not in coverage:
+            return cell["metrics"]
+        score = {"k": None, "n": coverage["n"], "rate": coverage["score_mean"], "ci95": None}
+        return {**cell["metrics"], "coverage_score": score}
 
     def line(self, cells: list[dict]) -> str:
         picked = []
@@ -78,16 +88,21 @@ class Claim:
             chosen = [c for c in cells if self.selects(c, selector)]
             if len(chosen) != 1:
                 return f"  {self.says}: no single cell matches {selector} ({len(chosen)} do)"
-            picked.append(chosen[0]["metrics"])
+            picked.append(self.metrics_of(chosen[0]))
         metrics, other = picked[0], (picked[1] if len(picked) > 1 else None)
         verdict = "yes" if self.holds(metrics, other) else "NO"
         name = self.metric.replace("_", " ")
-        shown = format_rate(metrics[self.metric]) if self.metric in metrics else "undefined"
+
+        def shown(m: dict) -> str:
+            if self.metric not in m:
+                return "undefined"
+            v = m[self.metric]
+            return format_rate(v) if v["ci95"] is not None or v["k"] is not None else f"{v['rate']:.3f} (n = {v['n']})"
+
         if other is not None:
-            theirs = format_rate(other[self.metric]) if self.metric in other else "undefined"
-            return f"  {self.says}: {name} {shown} vs {theirs} (difference >= {self.at_least}): {verdict}"
+            return f"  {self.says}: {name} {shown(metrics)} vs {shown(other)} (difference >= {self.at_least}): {verdict}"
         rule = f">= {self.at_least}" if self.at_least is not None else f"interval contains {self.contains}"
-        return f"  {self.says}: {name} {shown} ({rule}): {verdict}"
+        return f"  {self.says}: {name} {shown(metrics)} ({rule}): {verdict}"
 
 
 @dataclass(frozen=True)
