@@ -97,3 +97,21 @@ def test_bad_grids_are_refused_with_a_message(tmp_path, train, message):
 
 
 # The shipped grids (eval/experiments/sweeps/*.yaml) are expanded, chains included, in test_sweep_chains.py.
+
+
+def test_collect_shows_the_push_t_coverage_of_each_cell(tmp_path):
+    from lcdp.eval.experiments.sweep import cell_folder, collect
+    from lcdp.eval.metrics import rate
+
+    config = SweepConfig.from_dict({"task": "push-t", "out": str(tmp_path), "data": {"n": [4]},
+                                    "train": {"obs": "state", "context": [2, 20], "policy": {"preset": "tiny"}}})
+    for cell, (k, final, score) in zip(cells(config), [(3, 0.71, 0.8), (1, 0.52, 0.6)]):
+        summary = {"policy": "latest", "metrics": {"task_success": rate(k, 10)}, "per_mode": {},
+                   "coverage": {"n": 10, "final_mean": final, "max_mean": final, "threshold": 0.95, "score_mean": score}}
+        (cell_folder(config, cell) / "eval").mkdir(parents=True)
+        (cell_folder(config, cell) / "eval" / "summary.json").write_text(json.dumps(summary))
+    table = collect(config)
+    assert [c["coverage"]["final_mean"] for c in table["cells"]] == [0.71, 0.52]
+    lines = (tmp_path / "results.md").read_text().splitlines()
+    assert lines[0].endswith("| task success | mean coverage | score |")
+    assert lines[2].endswith("| 0.71 | 0.8 |") and lines[3].endswith("| 0.52 | 0.6 |")

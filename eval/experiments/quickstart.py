@@ -41,38 +41,68 @@ def quickstart_file(task: str, obs: str) -> Path:
 @dataclass(frozen=True)
 class Claim:
     """One check of the finding on one cell: its `metric` is at least `at_least`, or its 95% interval
-    contains `contains` (an undefined metric, with no trial to compute it on, passes `contains`)."""
+    contains `contains` (an undefined metric, with no trial to compute it on, passes `contains`). With
+    `versus` (another cell's selector) the claim compares two cells: the cell's rate minus the other's
+    is at least `at_least`. `metric: coverage_score` is a push-T cell's coverage score (its mean of
+    min(1, largest coverage / threshold), README "The push-T metric"), a number without an interval."""
 
     cell: dict
     metric: str
     says: str
     at_least: float | None = None
     contains: float | None = None
+    versus: dict | None = None
 
     def __post_init__(self):
         if (self.at_least is None) == (self.contains is None):
             raise ValueError(f"quickstart claim {self.says!r}: give exactly one of at_least, contains")
+        if self.versus is not None and self.at_least is None:
+            raise ValueError(f"quickstart claim {self.says!r}: a claim `versus` another cell needs at_least")
 
-    def selects(self, cell: dict) -> bool:
-        return all(cell.get(key) == value for key, value in self.cell.items())
+    def selects(self, cell: dict, selector: dict | None = None) -> bool:
+        return all(cell.get(key) == value for key, value in (selector or self.cell).items())
 
-    def holds(self, metrics: dict) -> bool:
+    def holds(self, metrics: dict, other: dict | None = None) -> bool:
         m = metrics.get(self.metric)
+        if other is not None:
+            o = other.get(self.metric)
+            return bool(m and o and m["n"] and o["n"]) and m["rate"] - o["rate"] >= self.at_least
         if m is None or m["n"] == 0:
             return self.contains is not None
         if self.at_least is not None:
             return m["rate"] >= self.at_least
-        return m["ci95"][0] <= self.contains <= m["ci95"][1]
+        return m["ci95"] is not None and m["ci95"][0] <= self.contains <= m["ci95"][1]
+
+    @staticmethod
+    def metrics_of(cell: dict) -> dict:
+        """A sweep cell's metrics, with its coverage score as `coverage_score` where it has one."""
+        coverage = cell.get("coverage") or {}
+        if "score_mean" not in coverage:
+            return cell["metrics"]
+        score = {"k": None, "n": coverage["n"], "rate": coverage["score_mean"], "ci95": None}
+        return {**cell["metrics"], "coverage_score": score}
 
     def line(self, cells: list[dict]) -> str:
-        chosen = [c for c in cells if self.selects(c)]
-        if len(chosen) != 1:
-            return f"  {self.says}: no single cell matches {self.cell} ({len(chosen)} do)"
-        metrics = chosen[0]["metrics"]
+        picked = []
+        for selector in (self.cell, self.versus) if self.versus is not None else (self.cell,):
+            chosen = [c for c in cells if self.selects(c, selector)]
+            if len(chosen) != 1:
+                return f"  {self.says}: no single cell matches {selector} ({len(chosen)} do)"
+            picked.append(self.metrics_of(chosen[0]))
+        metrics, other = picked[0], (picked[1] if len(picked) > 1 else None)
+        verdict = "yes" if self.holds(metrics, other) else "NO"
+        name = self.metric.replace("_", " ")
+
+        def shown(m: dict) -> str:
+            if self.metric not in m:
+                return "undefined"
+            v = m[self.metric]
+            return format_rate(v) if v["ci95"] is not None or v["k"] is not None else f"{v['rate']:.3f} (n = {v['n']})"
+
+        if other is not None:
+            return f"  {self.says}: {name} {shown(metrics)} vs {shown(other)} (difference >= {self.at_least}): {verdict}"
         rule = f">= {self.at_least}" if self.at_least is not None else f"interval contains {self.contains}"
-        shown = format_rate(metrics[self.metric]) if self.metric in metrics else "undefined"
-        verdict = "yes" if self.holds(metrics) else "NO"
-        return f"  {self.says}: {self.metric.replace('_', ' ')} {shown} ({rule}): {verdict}"
+        return f"  {self.says}: {name} {shown(metrics)} ({rule}): {verdict}"
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,8 @@ Config (YAML; the shipped grids are in eval/experiments/sweeps/):
 
 `past: short:K` gives the cells with T_o <= K full past prediction (they predict all T_o past
 actions); `policy.min_context` applies to the variable-history cells only.
+
+`groups:` are described in `lcdp.eval.experiments.grid`.
 """
 
 from __future__ import annotations
@@ -224,7 +226,8 @@ def cell_result(config: SweepConfig, cell: Cell) -> dict | None:
             "verify": cell.verify, "group": cell.group, "frozen_encoder": bool(cell.encoder_from),
             "encoder_from": cell.encoder_from, "cell": cell.name, "best_checkpoint": best,
             "metrics": summary["metrics"], "per_mode": summary.get("per_mode"),
-            "contact_offset_mm": chosen.get("contact_offset_mm"), "summary": str(summary_path)}
+            "contact_offset_mm": chosen.get("contact_offset_mm"), "summary": str(summary_path),
+            **({"coverage": summary["coverage"]} if "coverage" in summary else {})}
 
 
 def collect(config: SweepConfig, seconds: float | None = None) -> dict:
@@ -251,13 +254,18 @@ def collect(config: SweepConfig, seconds: float | None = None) -> dict:
                         f"{lo},{hi}\n")
     present = [m for m in names if any(m in r["metrics"] for r in results)]
     extra = [k for k in ("group", "past", "verify") if len({r[k] for r in results}) > 1]
+    covered = any("coverage" in r for r in results)  # push-T: the mean final coverage and the score
     columns = ["data", "arch", "obs", "T_o", "history", *extra, "seed"]
-    lines = ["| " + " | ".join(columns + [m.replace("_", " ") for m in present]) + " |",
-             "|---" * (len(columns) + len(present)) + "|"]
+    lines = ["| " + " | ".join(columns + [m.replace("_", " ") for m in present]
+                               + (["mean coverage", "score"] if covered else [])) + " |",
+             "|---" * (len(columns) + len(present) + 2 * covered) + "|"]
     for r in results:
         values = [r["data"], r["arch"], r["obs"], r["context"], r["history"], *(r[k] for k in extra), r["seed"]]
+        coverage = r.get("coverage") or {}
         lines.append("| " + " | ".join(str(v) for v in values) + " | "
-                     + " | ".join(format_rate(r["metrics"][m]) for m in present) + " |")
+                     + " | ".join(format_rate(r["metrics"][m]) for m in present)
+                     + (f" | {coverage.get('final_mean', '-')} | {coverage.get('score_mean', '-')}" if covered else "")
+                     + " |")
     (out / "results.md").write_text("\n".join(lines) + "\n")
     if results:
         from lcdp.eval.experiments.report import report
