@@ -106,7 +106,8 @@ def test_collect_shows_the_push_t_coverage_of_each_cell(tmp_path):
     config = SweepConfig.from_dict({"task": "push-t", "out": str(tmp_path), "data": {"n": [4]},
                                     "train": {"obs": "state", "context": [2, 20], "policy": {"preset": "tiny"}}})
     for cell, (k, final, score) in zip(cells(config), [(3, 0.71, 0.8), (1, 0.52, 0.6)]):
-        summary = {"policy": "latest", "metrics": {"task_success": rate(k, 10)}, "per_mode": {},
+        summary = {"task": "push-t", "policy": "latest", "metrics": {"task_success": rate(k, 10)}, "per_mode": {},
+                   "policy_info": {"kind": "checkpoint", "arch": cell.arch, "obs": cell.obs, "context": cell.context},
                    "coverage": {"n": 10, "final_mean": final, "max_mean": final, "threshold": 0.95, "score_mean": score}}
         (cell_folder(config, cell) / "eval").mkdir(parents=True)
         (cell_folder(config, cell) / "eval" / "summary.json").write_text(json.dumps(summary))
