@@ -4,8 +4,11 @@ A window ends at an observation frame k of an episode [s, e) (every k in the epi
 observations o[k-m+1 .. k] and actions a[k-P+1 .. k+F], P = min(m, T_p^past), P + F = horizon_for(P),
 as `Window` (window.py) gives them. Indices outside the episode are clamped to its first / last frame
 (`edge_pad`, the padding rule the policy and the LeafSystem use too).
-Low-dim arrays (proprio, state, action: a few MB) are read into memory once; images are read from the
-zarr arrays per window, only the frames the window needs.
+Low-dim arrays (proprio, state, action: a few MB) are read into memory once. Images are too when they
+fit in `RESIDENT_IMAGE_BYTES` decompressed (`resident_images`: 24 grasp-and-return demos are 0.33 GB,
+read in about 2 s, where decompressing the zarr chunks each window touches costs about a quarter of
+an end-to-end tiny training step); larger datasets are read from the zarr arrays per window, only
+the frames the window needs.
 
 Randomness is a pure function of (seed, step, stream): `step_rng(seed, step, stream)`. The batch a
 step trains on, its random crops, its context length m and its diffusion noise therefore do not
@@ -126,13 +129,26 @@ def lowdim_stats(ds: Dataset, episodes: list[int], keys: list[str]) -> dict[str,
 
 
 # --------------------------------------------------------------------------- windows
+RESIDENT_IMAGE_BYTES = 4 << 30  # image arrays up to this size (decompressed, all cameras) are held in memory
+
+
+def resident_images(ds: Dataset, keys: list[str], limit: int = RESIDENT_IMAGE_BYTES) -> dict:
+    """The image arrays `keys` of `ds`: read into memory once when together they fit in `limit` bytes,
+    else the zarr arrays themselves (read per window)."""
+    arrays = {k: ds.array(k) for k in keys}
+    size = sum(int(np.prod(a.shape)) * a.dtype.itemsize for a in arrays.values())
+    return {k: np.asarray(a[:]) for k, a in arrays.items()} if size <= limit else arrays
+
+
 class WindowSource:
     """Windows over a set of episodes; `load` builds a numpy batch. `past_horizon` is the policy's
     T_p^past (`PolicyConfig.past_horizon`): a window of m frames is `Window.of(m, past_horizon)`, which
-    is `PolicyConfig.window(m)`."""
+    is `PolicyConfig.window(m)`. `images`: the image arrays to read (`resident_images`; default the
+    dataset's zarr arrays)."""
 
     def __init__(self, ds: Dataset, episodes: list[int], obs_keys: list[str], past_horizon: int,
-                 crop: tuple[int, int] | None = None, image_emb: np.ndarray | None = None):
+                 crop: tuple[int, int] | None = None, image_emb: np.ndarray | None = None,
+                 images: dict | None = None):
         self.ds = ds
         self.obs_keys = list(obs_keys)
         self.image_keys = [k for k in obs_keys if k.endswith("_image")]
@@ -141,7 +157,10 @@ class WindowSource:
         self.image_emb = image_emb  # all frames' cached image features, or None
         low = [k for k in obs_keys if not k.endswith("_image")] + ["action"]
         self.low = {k: np.asarray(ds.array(k)[:], dtype=np.float32) for k in low}
-        self.images = {k: ds.array(k) for k in self.image_keys} if image_emb is None else {}
+        if image_emb is not None:
+            self.images = {}
+        else:
+            self.images = images if images is not None else {k: ds.array(k) for k in self.image_keys}
         starts, ends, ks = [], [], []
         for i in episodes:
             s, e = ds.episode_range(i)
@@ -251,33 +270,49 @@ def compute_image_embeddings(policy, ds: Dataset, device: torch.device, chunk: i
 
 
 def load_or_build_cache(policy, ds: Dataset, device: torch.device, log=print, build: bool = True) -> tuple[np.ndarray, Path]:
-    """Per-frame embeddings of a frozen encoder, cached beside the dataset keyed by its weights hash."""
-    from safetensors.numpy import load_file, save_file
+    """Per-frame embeddings of a frozen encoder, cached beside the dataset keyed by its weights hash. Runs
+    that need the same cache at once (a sweep's denoisers on one frozen encoder) build it once: the
+    first holds a lock on it while it encodes, the others wait and then read what it wrote."""
+    import fcntl
 
     enc_hash = encoder_hash(policy)
     path = cache_path(ds.path, enc_hash)
     fp = _dataset_fingerprint(ds)
-    if path.is_file():
-        try:
-            from safetensors import safe_open
-
-            with safe_open(str(path), "np") as f:
-                meta = f.metadata() or {}
-            if meta.get("encoder_hash") == enc_hash and meta.get("dataset") == fp:
-                emb = load_file(str(path))["embeddings"]
-                if emb.shape == (ds.n_frames, policy.image_feature_dim):
-                    log(f"embedding cache: using {path}")
-                    return emb, path
-            log(f"embedding cache: {path} is stale (dataset or encoder changed); rebuilding")
-        except Exception as err:  # a corrupt cache is rebuilt, not trusted
-            log(f"embedding cache: {path} unreadable ({err}); rebuilding")
-    if not build:
-        raise FileNotFoundError(path)
-    log(f"embedding cache: encoding {ds.n_frames} frames into {path}")
-    emb = compute_image_embeddings(policy, ds, device)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")
-    save_file({"embeddings": emb}, str(tmp), metadata={"encoder_hash": enc_hash, "dataset": fp,
-                                                        "format": "lcdp-embeddings/1"})
-    tmp.replace(path)
+    with open(path.with_suffix(".lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        emb = _read_cache(path, enc_hash, fp, (ds.n_frames, policy.image_feature_dim), log)
+        if emb is not None:
+            return emb, path
+        if not build:
+            raise FileNotFoundError(path)
+        log(f"embedding cache: encoding {ds.n_frames} frames into {path}")
+        emb = compute_image_embeddings(policy, ds, device)
+        from safetensors.numpy import save_file
+
+        tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")
+        save_file({"embeddings": emb}, str(tmp), metadata={"encoder_hash": enc_hash, "dataset": fp,
+                                                            "format": "lcdp-embeddings/1"})
+        tmp.replace(path)
     return emb, path
+
+
+def _read_cache(path: Path, enc_hash: str, fingerprint: str, shape: tuple[int, int], log) -> np.ndarray | None:
+    """The cached embeddings at `path` if they are those of this encoder and dataset, else None."""
+    if not path.is_file():
+        return None
+    try:
+        from safetensors import safe_open
+        from safetensors.numpy import load_file
+
+        with safe_open(str(path), "np") as f:
+            meta = f.metadata() or {}
+        if meta.get("encoder_hash") == enc_hash and meta.get("dataset") == fingerprint:
+            emb = load_file(str(path))["embeddings"]
+            if emb.shape == shape:
+                log(f"embedding cache: using {path}")
+                return emb
+        log(f"embedding cache: {path} is stale (dataset or encoder changed); rebuilding")
+    except Exception as err:  # a corrupt cache is rebuilt, not trusted
+        log(f"embedding cache: {path} unreadable ({err}); rebuilding")
+    return None

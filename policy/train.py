@@ -190,7 +190,7 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     from ..datagen.dataset import Dataset, NotAnLcdpDataset
     from . import checkpoint as ck
     from .data import (STREAM_BATCH, STREAM_HISTORY, STREAM_VAL, HistorySchedule, WindowSource, check_dataset,
-                       load_or_build_cache, lowdim_stats, split_episodes, step_rng, to_torch)
+                       load_or_build_cache, lowdim_stats, resident_images, split_episodes, step_rng, to_torch)
     from .policy import EMA, DiffusionPolicy, task_spec_from_attrs
 
     world = int(os.environ.get("WORLD_SIZE", "1"))
@@ -254,8 +254,11 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
             image_emb, _ = load_or_build_cache(policy, ds, device, log=say, build=False)
     crop = getattr(policy, "crop", None)
     past_h = pc.past_horizon
-    train_src = WindowSource(ds, train_eps, policy.obs_keys(), past_h, crop, image_emb)
-    val_src = WindowSource(ds, val_eps or train_eps, policy.obs_keys(), past_h, crop, image_emb)
+    images = None
+    if image_emb is None and policy.encoder is not None:
+        images = resident_images(ds, [f"{c}_image" for c in policy.cameras])
+    train_src = WindowSource(ds, train_eps, policy.obs_keys(), past_h, crop, image_emb, images)
+    val_src = WindowSource(ds, val_eps or train_eps, policy.obs_keys(), past_h, crop, image_emb, images)
 
     ema = EMA(policy, tc.ema_power, tc.ema_max_decay)
     params = [p for p in policy.parameters() if p.requires_grad]

@@ -71,3 +71,48 @@ def test_frozen_training_cache_vs_live(setup, tmp_path):
     a, b = losses("cached"), losses("live")
     assert len(a) == 3
     np.testing.assert_allclose(a, b, rtol=1e-4)
+
+
+def test_runs_that_need_one_cache_at_once_encode_it_once(setup, monkeypatch):
+    import threading
+    import time
+
+    import lcdp.policy.data as data
+
+    ds_path, ckpt = setup
+    ds = Dataset(ds_path)
+    policy = DiffusionPolicy(PolicyConfig(context=2), task_spec_from_attrs(ds.attrs))
+    load_encoder_from(policy, ckpt)
+    policy.freeze_encoder()
+    cache_path(ds_path, encoder_hash(policy)).unlink(missing_ok=True)
+    encode = data.compute_image_embeddings
+
+    def slow(*args, **kwargs):  # long enough for the second run to ask while the first is encoding
+        time.sleep(0.5)
+        return encode(*args, **kwargs)
+
+    monkeypatch.setattr(data, "compute_image_embeddings", slow)
+    logs, results = [], []
+    runs = [threading.Thread(target=lambda: results.append(load_or_build_cache(policy, ds, "cpu", log=logs.append)[0]))
+            for _ in range(2)]
+    for run in runs:
+        run.start()
+    for run in runs:
+        run.join()
+    assert sum("encoding" in line for line in logs) == 1 and sum("using" in line for line in logs) == 1, logs
+    assert np.array_equal(results[0], results[1])
+
+
+def test_resident_images_give_the_windows_the_zarr_arrays_give(setup):
+    from lcdp.policy.data import resident_images
+
+    ds = Dataset(setup[0])
+    keys = ["overhead_image", "wrist_image"]
+    held = resident_images(ds, keys)
+    assert all(isinstance(held[k], np.ndarray) for k in keys)
+    assert not any(isinstance(a, np.ndarray) for a in resident_images(ds, keys, limit=1000).values())  # too big
+    obs = keys + ["proprio"]
+    spec = WindowSource(ds, [0, 1, 2], obs, 4, (28, 28)).draw(np.random.default_rng(1), 6, 4, random_crop=True)
+    a = WindowSource(ds, [0, 1, 2], obs, 4, (28, 28)).load(spec)
+    b = WindowSource(ds, [0, 1, 2], obs, 4, (28, 28), images=held).load(spec)
+    assert all(np.array_equal(a[k], b[k]) for k in obs + ["action"])

@@ -56,3 +56,22 @@ def test_claims_judge_rates_and_intervals():
     assert line.endswith(": NO") and "17/20" in line
     with pytest.raises(ValueError, match="exactly one"):
         qs.Claim(cell={}, metric="task_success", says="x")
+
+
+def test_the_image_quickstart_chains_a_frozen_cached_encoder_and_overrides_reach_every_stage(tmp_path):
+    quickstart = qs.configure(_args("--obs", "image", "--steps", "300", "--out", str(tmp_path)))
+    sweep = quickstart.sweep
+    runs = {c.name: c for c in cells(sweep)}
+    (source,) = [c for c in runs.values() if not c.evaluate]
+    users = [c for c in runs.values() if c.evaluate]
+    assert source.context == 2 and sorted(c.context for c in users) == [4, 48]
+    assert qs.evaluated_contexts(sweep) == [4, 48] and sweep.data.images and sweep.eval.batch == 25
+    first = cell_run_config(sweep, source)
+    assert first.policy.obs == "image" and not first.train.freeze_encoder and first.train.steps == 300
+    for cell in users:
+        run = cell_run_config(sweep, cell)
+        assert cell.encoder_from == source.name and run.train.freeze_encoder and run.train.embedding_cache
+        assert run.train.encoder_from == str(tmp_path / "cells" / source.name / "train" / "checkpoints" / "latest")
+        assert run.train.steps == 300 and run.train.val_every == 150
+        assert run.policy.resolved().resnet_width == first.policy.resolved().resnet_width
+    assert "not evaluated" in qs.stages(sweep) and "encoder frozen from encoder" in qs.stages(sweep)

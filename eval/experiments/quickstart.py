@@ -119,9 +119,10 @@ def configure(args: argparse.Namespace) -> Quickstart:
     if args.workers:
         sweep.data.workers = sweep.eval.workers = args.workers
     if args.steps:
-        sweep.train.train["steps"] = args.steps
-        sweep.train.train["warmup_steps"] = min(sweep.train.train.get("warmup_steps", 100), args.steps // 5)
-        sweep.train.train["val_every"] = max(1, args.steps // 2)
+        for grid in {id(g.grid): g.grid for g in sweep.all_groups()}.values():  # every stage's training runs
+            grid.train["steps"] = args.steps
+            grid.train["warmup_steps"] = min(grid.train.get("warmup_steps", 100), args.steps // 5)
+            grid.train["val_every"] = max(1, args.steps // 2)
     if args.trials:
         sweep.eval.trials = args.trials
     if args.time_limit:
@@ -129,6 +130,26 @@ def configure(args: argparse.Namespace) -> Quickstart:
     # Each cell's trials run in lockstep chunks, two per worker: one batched denoiser call per tick.
     sweep.eval.batch = max(1, math.ceil(sweep.eval.trials / (2 * sweep.eval.workers)))
     return quickstart
+
+
+def stages(sweep: SweepConfig) -> str:
+    """The quickstart's training runs in words: each group's contexts, whether its encoder is frozen from
+    another group's and whether it is evaluated."""
+    parts = []
+    for group in sweep.all_groups():
+        grid = group.grid
+        what = [f"{grid.train.get('steps', '?')} steps"]
+        if group.encoder_from:
+            what.append(f"encoder frozen from {group.encoder_from}, embeddings cached")
+        if not group.evaluate:
+            what.append("not evaluated")
+        name = f"{group.name}: " if group.name else ""
+        parts.append(f"{name}T_o = {', '.join(map(str, grid.context))} ({'; '.join(what)})")
+    return " -> ".join(parts)
+
+
+def evaluated_contexts(sweep: SweepConfig) -> list[int]:
+    return sorted({c for g in sweep.all_groups() if g.evaluate for c in g.grid.context})
 
 
 def measured_gap(path: Path, key: str) -> int | None:
@@ -151,7 +172,8 @@ def run(args: argparse.Namespace) -> int:
     for n in sweep.data.n:
         print(f"quickstart: {n} scripted {sweep.task} demos -> {dataset_path(sweep, n)}", flush=True)
         run_logged(datagen_command(sweep, n), out / "sweep.log")
-    longest = max(sweep.train.context)
+    contexts = evaluated_contexts(sweep)
+    longest = max(contexts)
     if quickstart.gap_key:
         gap = max(filter(None, (measured_gap(dataset_path(sweep, n), quickstart.gap_key) for n in sweep.data.n)),
                   default=None)
@@ -161,8 +183,9 @@ def run(args: argparse.Namespace) -> int:
               f"that depends on it); the longest context, T_o = {longest}, "
               f"{'covers it' if longest > gap else 'does NOT cover it'}", flush=True)
     minutes = f"; about {quickstart.expected_minutes:g} minutes on two cores" if quickstart.expected_minutes else ""
-    print(f"quickstart: {len(cells(sweep))} policies (T_o = {', '.join(map(str, sweep.train.context))}){minutes}",
-          flush=True)
+    evaluated = [c for c in cells(sweep) if c.evaluate]
+    print(f"quickstart: {len(evaluated)} policies evaluated (T_o = {', '.join(map(str, contexts))}), trained as "
+          f"{stages(sweep)}{minutes}", flush=True)
     table = run_sweep(sweep)
     table["seconds"] = round(time.time() - started, 1)
     (out / "results.json").write_text(json.dumps(table, indent=2))
