@@ -75,3 +75,17 @@ def test_the_image_quickstart_chains_a_frozen_cached_encoder_and_overrides_reach
         assert run.train.steps == 300 and run.train.val_every == 150
         assert run.policy.resolved().resnet_width == first.policy.resolved().resnet_width
     assert "not evaluated" in qs.stages(sweep) and "encoder frozen from encoder" in qs.stages(sweep)
+
+
+def test_a_run_without_flags_gets_to_the_demos(tmp_path, monkeypatch):
+    """`lcdp quickstart` with its defaults (no --workers) passes the checks and starts generating demos."""
+    started = []
+
+    def stop(cmd, log):
+        started.append(cmd)
+        raise RuntimeError("stopped at datagen")
+
+    monkeypatch.setattr(qs, "run_logged", stop)
+    with pytest.raises(RuntimeError, match="stopped at datagen"):
+        qs.run(_args("--obs", "image", "--out", str(tmp_path)))
+    assert started[0][:2] == ["datagen", "grasp-return"] and "--no-images" not in started[0]

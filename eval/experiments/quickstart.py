@@ -9,6 +9,9 @@ claims with yes / NO, and the sweep's JSON line (SPEC §9).
 
 The default, grasp-and-return, is the paper's memory result: a short-context policy (T_o = 4) cannot
 remember which mat the brick came from (nor tell the task's phases apart), a long-context one can.
+`--obs image` runs it from the cameras as the paper's frozen-encoder chain (`grasp-return-image.yaml`,
+sweep groups): a short-context image policy trained end to end gives its encoder, frozen, to the
+short and long denoisers, which train on its cached embeddings; only those two are evaluated.
 """
 
 from __future__ import annotations
@@ -163,8 +166,6 @@ def measured_gap(path: Path, key: str) -> int | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.workers < 1:
-        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
     started = time.time()
     quickstart = configure(args)
     sweep = quickstart.sweep
