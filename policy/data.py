@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -287,7 +288,9 @@ def load_or_build_cache(policy, ds: Dataset, device: torch.device, log=print, bu
         if not build:
             raise FileNotFoundError(path)
         log(f"embedding cache: encoding {ds.n_frames} frames into {path}")
+        began = time.time()
         emb = compute_image_embeddings(policy, ds, device)
+        log(f"embedding cache: {ds.n_frames} frames encoded in {time.time() - began:.1f} s")
         from safetensors.numpy import save_file
 
         tmp = path.with_suffix(f".tmp{np.random.randint(1 << 30)}")

@@ -112,13 +112,14 @@ def test_a_frozen_encoder_chain_runs_source_first_and_keeps_its_encoder(tmp_path
     table = run_sweep(config, progress=False)
     assert [c["cell"] for c in table["cells"]] == ["denoiser-n2-unet_xattn-image-T4-fixed-s0"]
     assert table["cells"][0]["frozen_encoder"] and "missing" not in table
+    assert set(table["cells"][0]["seconds"]) == {"train", "eval"}  # each stage's wall time, recorded
     cells_dir = tmp_path / "sweep" / "cells"
     source = load_file(str(cells_dir / "encoder-n2-unet_xattn-image-T2-fixed-s0/train/checkpoints/latest/model.safetensors"))
     user = load_file(str(cells_dir / "denoiser-n2-unet_xattn-image-T4-fixed-s0/train/checkpoints/latest/model.safetensors"))
     encoder = [k for k in source if k.startswith("encoder.")]
     assert encoder and all((source[k] == user[k]).all() for k in encoder)  # copied, then frozen
     log = (cells_dir / "denoiser-n2-unet_xattn-image-T4-fixed-s0" / "log.txt").read_text()
-    assert "encoder initialised from" in log and "embedding cache" in log
+    assert "encoder initialised from" in log and "frames encoded in" in log
     assert json.loads((tmp_path / "sweep" / "results.json").read_text())["cells"] == table["cells"]
     rows = (tmp_path / "sweep" / "success_vs_context_loss_vs_success.csv").read_text().splitlines()
     assert len(rows) == 2 and rows[1].startswith("push-return,denoiser unet_xattn image frozen data 2,4,latest,2,")

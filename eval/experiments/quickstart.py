@@ -25,7 +25,8 @@ from pathlib import Path
 
 import yaml
 
-from lcdp.eval.experiments.sweep import SweepConfig, cells, datagen_command, dataset_path, run_logged, run_sweep
+from lcdp.eval.experiments.grid import cell_folder
+from lcdp.eval.experiments.sweep import SweepConfig, cells, datagen_command, dataset_path, run_logged, run_sweep, units
 from lcdp.eval.metrics import format_rate
 
 DEFAULT_TASK = "grasp-return"
@@ -155,6 +156,17 @@ def evaluated_contexts(sweep: SweepConfig) -> list[int]:
     return sorted({c for g in sweep.all_groups() if g.evaluate for c in g.grid.context})
 
 
+def stage_times(sweep: SweepConfig) -> str:
+    """Each training run's wall times (train, evaluations) as the sweep recorded them, in minutes."""
+    parts = []
+    for name, unit in units(sweep).items():
+        path = cell_folder(sweep, unit[0]) / "seconds.json"
+        if path.is_file():
+            times = json.loads(path.read_text())
+            parts.append(f"{name}: " + ", ".join(f"{k} {v / 60:.1f}" for k, v in times.items()))
+    return "; ".join(parts)
+
+
 def measured_gap(path: Path, key: str) -> int | None:
     """The longest memory gap over the dataset's demos, as datagen recorded it in each episode's info."""
     from lcdp.datagen.dataset import Dataset
@@ -191,6 +203,9 @@ def run(args: argparse.Namespace) -> int:
     table["seconds"] = round(time.time() - started, 1)
     (out / "results.json").write_text(json.dumps(table, indent=2))
     print("\n" + (out / "results.md").read_text())
+    times = stage_times(sweep)
+    if times:
+        print(f"wall minutes per training run: {times}\n")
     if quickstart.claims:
         print("What it should show (the paper's finding):")
         for claim in quickstart.claims:

@@ -191,7 +191,18 @@ def train_unit(config: SweepConfig, unit: list[Cell], say=lambda msg: None) -> N
     train_cmd = train_command(config, first)
     if run_files(folder / "train"):
         train_cmd.append("--resume")
+    began = time.time()
     run_logged(train_cmd, folder / "log.txt")
+    record_seconds(folder, "train", time.time() - began)
+
+
+def record_seconds(folder: Path, step: str, seconds: float) -> None:
+    """Add `step`'s wall time (train, eval, eval-verifyK) to the cell's seconds.json (a resumed step's
+    time is that of its last part)."""
+    path = folder / "seconds.json"
+    times = json.loads(path.read_text()) if path.is_file() else {}
+    times[step] = round(seconds, 1)
+    path.write_text(json.dumps(times))
 
 
 def evaluate_unit(config: SweepConfig, unit: list[Cell], say=lambda msg: None) -> list[dict]:
@@ -199,7 +210,9 @@ def evaluate_unit(config: SweepConfig, unit: list[Cell], say=lambda msg: None) -
     results = []
     for cell in (c for c in unit if c.evaluate):
         say("evaluating" + (f" with verify {cell.verify}" if cell.verify else ""))
+        began = time.time()
         run_logged(eval_command(config, cell), cell_folder(config, cell) / "log.txt")
+        record_seconds(cell_folder(config, cell), cell.eval_name, time.time() - began)
         results.append(cell_result(config, cell))
         say(f"{cell.eval_name}: task success {format_rate(results[-1]['metrics']['task_success'])}")
     return results
@@ -219,12 +232,15 @@ def cell_result(config: SweepConfig, cell: Cell) -> dict | None:
     summary = json.loads(summary_path.read_text())
     best = summary.get("best", summary.get("policy"))
     chosen = next((s for s in summary.get("checkpoints", []) if s["policy"] == best), summary)
+    timing = cell_folder(config, cell) / "seconds.json"
+    times = json.loads(timing.read_text()) if timing.is_file() else {}
     return {"task": cell.task, "arch": cell.arch, "obs": cell.obs, "context": cell.context, "data": cell.data,
             "history": cell.history, "seed": cell.seed, "past": cell_run_config(config, cell).policy.past,
             "verify": cell.verify, "group": cell.group, "frozen_encoder": bool(cell.encoder_from),
             "encoder_from": cell.encoder_from, "cell": cell.name, "best_checkpoint": best,
             "metrics": summary["metrics"], "per_mode": summary.get("per_mode"),
-            "contact_offset_mm": chosen.get("contact_offset_mm"), "summary": str(summary_path)}
+            "contact_offset_mm": chosen.get("contact_offset_mm"), "summary": str(summary_path),
+            "seconds": {k: times[k] for k in ("train", cell.eval_name) if k in times}}
 
 
 def collect(config: SweepConfig, seconds: float | None = None) -> dict:
