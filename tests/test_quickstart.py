@@ -76,3 +76,36 @@ def test_a_claim_versus_another_cell_judges_the_difference():
     assert "undefined" in score.line(cells) and score.line(cells).endswith(": NO")  # cells without coverage
     with pytest.raises(ValueError, match="needs at_least"):
         qs.Claim(cell={}, versus={}, metric="task_success", contains=0.5, says="x")
+
+
+def test_the_image_quickstart_chains_a_frozen_cached_encoder_and_overrides_reach_every_stage(tmp_path):
+    quickstart = qs.configure(_args("--obs", "image", "--steps", "300", "--out", str(tmp_path)))
+    sweep = quickstart.sweep
+    runs = {c.name: c for c in cells(sweep)}
+    (source,) = [c for c in runs.values() if not c.evaluate]
+    users = [c for c in runs.values() if c.evaluate]
+    assert source.context == 2 and sorted(c.context for c in users) == [4, 48]
+    assert qs.evaluated_contexts(sweep) == [4, 48] and sweep.data.images and sweep.eval.batch == 25
+    first = cell_run_config(sweep, source)
+    assert first.policy.obs == "image" and not first.train.freeze_encoder and first.train.steps == 300
+    for cell in users:
+        run = cell_run_config(sweep, cell)
+        assert cell.encoder_from == source.name and run.train.freeze_encoder and run.train.embedding_cache
+        assert run.train.encoder_from == str(tmp_path / "cells" / source.name / "train" / "checkpoints" / "latest")
+        assert run.train.steps == 300 and run.train.val_every == 150
+        assert run.policy.resolved().resnet_width == first.policy.resolved().resnet_width
+    assert "not evaluated" in qs.stages(sweep) and "encoder frozen from encoder" in qs.stages(sweep)
+
+
+def test_a_run_without_flags_gets_to_the_demos(tmp_path, monkeypatch):
+    """`lcdp quickstart` with its defaults (no --workers) passes the checks and starts generating demos."""
+    started = []
+
+    def stop(cmd, log):
+        started.append(cmd)
+        raise RuntimeError("stopped at datagen")
+
+    monkeypatch.setattr(qs, "run_logged", stop)
+    with pytest.raises(RuntimeError, match="stopped at datagen"):
+        qs.run(_args("--obs", "image", "--out", str(tmp_path)))
+    assert started[0][:2] == ["datagen", "grasp-return"] and "--no-images" not in started[0]

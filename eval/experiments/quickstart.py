@@ -9,6 +9,9 @@ claims with yes / NO, and the sweep's JSON line (SPEC §9).
 
 The default, grasp-and-return, is the paper's memory result: a short-context policy (T_o = 4) cannot
 remember which mat the brick came from (nor tell the task's phases apart), a long-context one can.
+`--obs image` runs it from the cameras as the paper's frozen-encoder chain (`grasp-return-image.yaml`,
+sweep groups): a short-context image policy trained end to end gives its encoder, frozen, to the
+short and long denoisers, which train on its cached embeddings; only those two are evaluated.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ from pathlib import Path
 
 import yaml
 
-from lcdp.eval.experiments.sweep import SweepConfig, cells, datagen_command, dataset_path, run_logged, run_sweep
+from lcdp.eval.experiments.grid import cell_folder
+from lcdp.eval.experiments.sweep import SweepConfig, cells, datagen_command, dataset_path, run_logged, run_sweep, units
 from lcdp.eval.metrics import format_rate
 
 DEFAULT_TASK = "grasp-return"
@@ -149,9 +153,10 @@ def configure(args: argparse.Namespace) -> Quickstart:
     if args.workers:
         sweep.data.workers = sweep.eval.workers = args.workers
     if args.steps:
-        sweep.train.train["steps"] = args.steps
-        sweep.train.train["warmup_steps"] = min(sweep.train.train.get("warmup_steps", 100), args.steps // 5)
-        sweep.train.train["val_every"] = max(1, args.steps // 2)
+        for grid in {id(g.grid): g.grid for g in sweep.all_groups()}.values():  # every stage's training runs
+            grid.train["steps"] = args.steps
+            grid.train["warmup_steps"] = min(grid.train.get("warmup_steps", 100), args.steps // 5)
+            grid.train["val_every"] = max(1, args.steps // 2)
     if args.trials:
         sweep.eval.trials = args.trials
     if args.time_limit:
@@ -159,6 +164,37 @@ def configure(args: argparse.Namespace) -> Quickstart:
     # Each cell's trials run in lockstep chunks, two per worker: one batched denoiser call per tick.
     sweep.eval.batch = max(1, math.ceil(sweep.eval.trials / (2 * sweep.eval.workers)))
     return quickstart
+
+
+def stages(sweep: SweepConfig) -> str:
+    """The quickstart's training runs in words: each group's contexts, whether its encoder is frozen from
+    another group's and whether it is evaluated."""
+    parts = []
+    for group in sweep.all_groups():
+        grid = group.grid
+        what = [f"{grid.train.get('steps', '?')} steps"]
+        if group.encoder_from:
+            what.append(f"encoder frozen from {group.encoder_from}, embeddings cached")
+        if not group.evaluate:
+            what.append("not evaluated")
+        name = f"{group.name}: " if group.name else ""
+        parts.append(f"{name}T_o = {', '.join(map(str, grid.context))} ({'; '.join(what)})")
+    return " -> ".join(parts)
+
+
+def evaluated_contexts(sweep: SweepConfig) -> list[int]:
+    return sorted({c for g in sweep.all_groups() if g.evaluate for c in g.grid.context})
+
+
+def stage_times(sweep: SweepConfig) -> str:
+    """Each training run's wall times (train, evaluations) as the sweep recorded them, in minutes."""
+    parts = []
+    for name, unit in units(sweep).items():
+        path = cell_folder(sweep, unit[0]) / "seconds.json"
+        if path.is_file():
+            times = json.loads(path.read_text())
+            parts.append(f"{name}: " + ", ".join(f"{k} {v / 60:.1f}" for k, v in times.items()))
+    return "; ".join(parts)
 
 
 def measured_gap(path: Path, key: str) -> int | None:
@@ -172,8 +208,6 @@ def measured_gap(path: Path, key: str) -> int | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.workers < 1:
-        raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
     started = time.time()
     quickstart = configure(args)
     sweep = quickstart.sweep
@@ -181,7 +215,8 @@ def run(args: argparse.Namespace) -> int:
     for n in sweep.data.n:
         print(f"quickstart: {n} scripted {sweep.task} demos -> {dataset_path(sweep, n)}", flush=True)
         run_logged(datagen_command(sweep, n), out / "sweep.log")
-    longest = max(sweep.train.context)
+    contexts = evaluated_contexts(sweep)
+    longest = max(contexts)
     if quickstart.gap_key:
         gap = max(filter(None, (measured_gap(dataset_path(sweep, n), quickstart.gap_key) for n in sweep.data.n)),
                   default=None)
@@ -191,12 +226,16 @@ def run(args: argparse.Namespace) -> int:
               f"that depends on it); the longest context, T_o = {longest}, "
               f"{'covers it' if longest > gap else 'does NOT cover it'}", flush=True)
     minutes = f"; about {quickstart.expected_minutes:g} minutes on two cores" if quickstart.expected_minutes else ""
-    print(f"quickstart: {len(cells(sweep))} policies (T_o = {', '.join(map(str, sweep.train.context))}){minutes}",
-          flush=True)
+    evaluated = [c for c in cells(sweep) if c.evaluate]
+    print(f"quickstart: {len(evaluated)} policies evaluated (T_o = {', '.join(map(str, contexts))}), trained as "
+          f"{stages(sweep)}{minutes}", flush=True)
     table = run_sweep(sweep)
     table["seconds"] = round(time.time() - started, 1)
     (out / "results.json").write_text(json.dumps(table, indent=2))
     print("\n" + (out / "results.md").read_text())
+    times = stage_times(sweep)
+    if times:
+        print(f"wall minutes per training run: {times}\n")
     if quickstart.claims:
         print("What it should show (the paper's finding):")
         for claim in quickstart.claims:
