@@ -16,6 +16,7 @@ from drake import lcmt_iiwa_command, lcmt_iiwa_status  # noqa: E402
 from pydrake.lcm import DrakeLcm  # noqa: E402
 
 import lcdp.envs  # noqa: E402
+from lcdp.envs.scene import load_scenario  # noqa: E402
 from lcdp.eval.hardware.lcm_url import exposure_warning, joined_interfaces  # noqa: E402
 from lcdp.tests.helpers import Lcdp  # noqa: E402
 
@@ -70,7 +71,8 @@ def test_tiny_checkpoint_runs_to_its_time_limit(tiny_ckpt, loopback_lcm_url):
         assert outcome["commands"]["IIWA_COMMAND"]["count"] > 200
         # The arm stayed near home: the untrained policy's actions are a few cm around it.
         q = np.array(outcome["final_state"][9:16])
-        assert np.abs(q - np.array([0.0, -0.1, 0.0, -1.6, 0.0, 1.6415926535897931, 0.0])).max() < 0.3
+        q_home = load_scenario("grasp_return")[1]["q_neutral"]
+        assert np.abs(q - np.array(q_home)).max() < 0.3
         print("\ntiny checkpoint over LCM:", {k: report[k] for k in (
             "policy_rate_hz", "receive_rate_hz", "command_round_trip", "policy_compute", "behind_real_time_max_s")})
 
