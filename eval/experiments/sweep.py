@@ -220,9 +220,19 @@ def evaluate_unit(config: SweepConfig, unit: list[Cell], say=lambda msg: None) -
     return results
 
 
+_PRINT_LOCK = threading.Lock()
+
+
+def _say_line(line: str) -> None:
+    """One whole line on stdout: cells run on threads, and print() writes the line and its end apart."""
+    with _PRINT_LOCK:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+
+
 def run_unit(config: SweepConfig, unit: list[Cell], tag: str = "", progress: bool = True) -> None:
     """Train one run and run its evaluations."""
-    say = (lambda msg: print(f"{tag}: {msg}", flush=True)) if progress else (lambda msg: None)
+    say = (lambda msg: _say_line(f"{tag}: {msg}")) if progress else (lambda msg: None)
     train_unit(config, unit, say)
     evaluate_unit(config, unit, say)
 
