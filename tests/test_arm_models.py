@@ -117,7 +117,6 @@ def _build_station(iiwa_command, *, directives_edit=None, cameras=False, iiwa_lc
     plant, _ = AddMultibodyPlant(scenario.plant_config, builder)
     added = ProcessModelDirectives(ModelDirectives(directives=directives), _parser(plant))
     plant.Finalize()
-    models = {info.model_name: info for info in added}
     lcms = LcmBuses()
     lcms.Add("default", iiwa_lcm if iiwa_lcm is not None else DrakeLcm("memq://null"))
     wsg_lcm = DrakeLcm(f"memq://lcdp_test_wsg_{id(builder)}")

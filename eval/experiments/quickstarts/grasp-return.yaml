@@ -21,7 +21,7 @@ train:
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 20}
 jobs: 2
 quickstart:
-  minutes: 15
+  minutes: 10
   gap: memory_gap_side
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,

@@ -21,7 +21,7 @@ train:
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 35}
 jobs: 2
 quickstart:
-  minutes: 30
+  minutes: 15
   gap: memory_gap
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
