@@ -1,6 +1,6 @@
 """Per-demo analytics of recorded frames: the memory gap, the side gap, the finger contact offset.
 
-Memory gap G (SPEC §3): the number of frames between the last observation that still reveals the
+Memory gap G: the number of frames between the last observation that still reveals the
 spawn side and the first action that depends on it. For the memory tasks the side is hidden exactly
 while the robot rests at its neutral configuration (the object sits at the center, placed
 independently of the side), so:

@@ -1,5 +1,5 @@
 """The grasp-and-return scene: a 7-joint arm (iiwa14 kinematics) with a parallel-jaw gripper, a brick
-and two mats, as a Drake diagram (SPEC §3, issue 3).
+and two mats, as a Drake diagram.
 
 Diagram ports (exported):
   input  `action`          13: commanded end-effector (wsg::grasp_frame) position (3, m), rotation

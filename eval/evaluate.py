@@ -4,7 +4,7 @@ Output folder:
     eval_config.json  the `EvalConfig` as run, and its `identity` (task, seed base, time limit, policy: the
                       checkpoint's sha256 and how it runs); `--resume` refuses records of another identity
     trials.jsonl      one record per finished trial, appended as trials finish (shards: trials-I-of-N.jsonl)
-    summary.json      the metrics (SPEC §9), per mode, failure reasons
+    summary.json      the metrics, per mode, failure reasons
     summary.md        the same as a Markdown table
     videos/           `--videos K`: the first K trials, both cameras side by side (GIF)
     meshcat/          `--meshcat-html K`: Meshcat recordings of the first K trials (open in a browser)

@@ -67,7 +67,7 @@ def coverage_summary(records: list[dict], threshold: float | None) -> dict | Non
 
 def summarize(task: str, records: list[dict], memory_task: bool, coverage_threshold: float | None = None,
               **extra) -> dict:
-    """summary.json: overall metrics and a per-mode breakdown (SPEC §9), and the goal coverage of
+    """summary.json: overall metrics and a per-mode breakdown, and the goal coverage of
     tasks whose trials record one (push-T)."""
     by_mode = defaultdict(list)
     for r in records:

@@ -2,7 +2,7 @@
 
     trials.jsonl            one record per finished trial, appended (and synced) as trials finish;
                             a shard i of n writes trials-I-of-N.jsonl
-    summary.json / .md      the metrics of the records (SPEC §9), per mode, failure reasons
+    summary.json / .md      the metrics of the records, per mode, failure reasons
 
 `evaluate` appends and reads through here, `merge` reads and rewrites. A line cut off by a crash (or
 power loss) is dropped and reported when read, and cut from the file before anything is appended

@@ -12,7 +12,7 @@ error that names the key.
 The context cap: `MAX_CONTEXT` (92) is the longest context anywhere: training refuses more, and the
 policy LeafSystem's ring buffer holds that many frames.
 
-Horizon rule (paper, appendix "Hyperparameters"; SPEC §5). The denoised chunk holds P past actions
+Horizon rule (paper, appendix "Hyperparameters"). The denoised chunk holds P past actions
 (the last of which is the action taken at the current frame) followed by the future. Its length is
 the smallest multiple of 4 that is >= P + 14:
 

@@ -101,7 +101,7 @@ def test_same_seed_same_demo_and_it_succeeds():
     assert a.initial_condition == b.initial_condition
     c = run_episode(env, expert, seed=12, mode="right", max_steps=5)
     assert not np.array_equal(c.frames["state"][0], a.frames["state"][0])
-    # The memory gaps (SPEC §3): the neutral rest, and the gap from the last frame that shows the side
+    # The memory gaps: the neutral rest, and the gap from the last frame that shows the side
     # (the brick's last sideways motion, on its way to the center) to the first side-dependent action
     # (the carry back). The second spans release, the move to neutral, the rest and the re-grasp:
     # 25-44 frames, so T_o = 48 (the paper's longest grasp-and-return context) sees the side and

@@ -1,4 +1,4 @@
-"""Paper-preset parameter counts (SPEC §5, paper table arch-hparams) and config basics."""
+"""Paper-preset parameter counts (the paper's architecture table) and config basics."""
 
 import json
 

@@ -5,7 +5,7 @@ Each built-in quickstart is a sweep config in eval/experiments/quickstarts/ (`TA
 (one cell's metric against a threshold, or its interval against a value) and the dataset info key of
 the task's memory gap. The quickstart generates the demos, checks that the longest context covers the
 measured gap, runs the sweep (cells side by side, batched evaluation), and prints the table, the
-claims with yes / NO, and the sweep's JSON line (SPEC §9).
+claims with yes / NO, and the sweep's JSON line.
 
 The default, grasp-and-return, is the paper's memory result: a short-context policy (T_o = 4) cannot
 remember which mat the brick came from (nor tell the task's phases apart), a long-context one can.

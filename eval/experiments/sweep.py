@@ -5,8 +5,8 @@ Each cell's training config is a `RunConfig` written to OUT/cells/CELL/train.yam
 verification K), and the best checkpoint's metrics are its result. Datasets are generated once per
 data scale with `lcdp datagen`. Finished cells (their eval `summary.json` present) are skipped on a
 re-run, so a killed sweep continues where it stopped. A cell that takes its encoder from another
-(`encoder_from`, see eval/experiments/grid.py) runs after that one. Results: OUT/results.json (SPEC
-§9), results.csv, results.md and the plots and tables of `lcdp report`.
+(`encoder_from`, see eval/experiments/grid.py) runs after that one. Results: OUT/results.json,
+results.csv, results.md and the plots and tables of `lcdp report`.
 
 `--print-commands` writes the cells' train.yaml files and prints the shell lines instead, in an order
 that runs every encoder source before its users (datagen first, then one `lcdp train --config ...;

@@ -1,4 +1,4 @@
-"""The hardware interface of `lcdp deploy` and `lcdp sim-robot` (issue 7, SPEC §7).
+"""The hardware interface of `lcdp deploy` and `lcdp sim-robot`.
 
 Two processes talk LCM, exactly as a policy computer talks to the iiwa and Schunk WSG drivers of a
 real cell (Drake's `drake-iiwa-driver` and `drake-schunk-driver`, or the manipulation course's

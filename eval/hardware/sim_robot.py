@@ -6,7 +6,7 @@ paced to real time, so that `lcdp deploy` on the same LCM URL cannot tell it fro
 The task monitor (the same one eval scores with) watches the brick; the run ends when the task is
 over (the brick returned somewhere, or dropped), at `--duration`, or on Ctrl-C / SIGTERM, and
 prints the episode outcome (`envs.monitor.episode_outcome`, with `--duration` as the time limit)
-as its last line, one JSON object (SPEC §9): task_success, manipulation_completion, events,
+as its last line, one JSON object: task_success, manipulation_completion, events,
 failure_reason, done, and the figures of the run (real-time factor, command rates).
 """
 

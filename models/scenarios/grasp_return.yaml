@@ -1,4 +1,4 @@
-# lcdp grasp-and-return scene (SPEC §3, issue 3).
+# lcdp grasp-and-return scene.
 #
 # Load the Drake parts with pydrake's yaml_load_typed against a schema whose
 # fields are `directives` (list[ModelDirective]), `plant_config`

@@ -13,7 +13,7 @@ data: {n: [12, 24], seed: 0, images: true, workers: 8}
 train:
   arch: [unet_xattn]
   obs: image
-  context: [48, 84]   # the paper's longest, and one that spans this scene's 64-69 frame side gap
+  context: [48]   # the paper's longest grasp-and-return context; it spans this scene's side gap (34-41 frames)
   history: [fixed]
   seeds: [0]
   policy: {preset: paper, past: full}

@@ -1,6 +1,6 @@
 # Variable-history training (Algorithm 1) against its baselines on grasp-and-return at T_o = 48 (the
-# paper's longest grasp-and-return context) and T_o = 84 (this scene's side gap is 64-69 frames), with
-# the paper's pairings of schedule and past-action horizon:
+# paper's longest grasp-and-return context, which spans this scene's 34-41 frame side gap), with the
+# paper's pairings of schedule and past-action horizon:
 #   naive        fixed history, full past prediction (all T_o past actions)
 #   progressive  progressive schedule over c = 4 .. T_o, short past prediction (4 past actions)
 #   sprinkle     random sprinkle (p = 0.8 on T_o), full past prediction (the paper's best here)
@@ -12,7 +12,7 @@ data: {n: [12, 24], seed: 0, images: true, workers: 8}
 train:
   arch: [unet_xattn]
   obs: image
-  context: [48, 84]
+  context: [48]
   history: [fixed]
   past: [full]
   seeds: [0]
