@@ -57,6 +57,7 @@ from pathlib import Path
 
 import yaml
 
+from lcdp import durable
 from lcdp.eval.experiments.grid import (Cell, DataGrid, EvalGrid, SweepConfig, TrainGrid, cell_folder,
                                         cell_run_config, cells, dataset_path, encoder_source)
 from lcdp.eval.metrics import format_rate
@@ -204,7 +205,7 @@ def record_seconds(folder: Path, step: str, seconds: float) -> None:
     path = folder / "seconds.json"
     times = json.loads(path.read_text()) if path.is_file() else {}
     times[step] = round(seconds, 1)
-    path.write_text(json.dumps(times))
+    durable.write_json(path, times)  # cell_result reads it; a crash mid-write must not leave it torn
 
 
 def evaluate_unit(config: SweepConfig, unit: list[Cell], say=lambda msg: None) -> list[dict]:
