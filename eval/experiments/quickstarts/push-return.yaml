@@ -14,14 +14,15 @@ train:
   history: [fixed]
   seeds: [0]
   # sample prediction and lr 1e-3 as in the grasp-and-return quickstart (README, "What the quickstart
-  # chose, and why"); the long policy predicts 16 past actions
+  # chose, and why"); the long policy predicts 16 past actions. 6000 steps: at 4000 the T_o = 4
+  # policy's action-matching error was still falling (README, "Push-and-return")
   policy: {preset: tiny, past: "short:16", prediction_type: sample, norm_min_half: 0.005}
-  train: {steps: 4000, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 2000, action_val_windows: 8}
+  train: {steps: 6000, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 3000, action_val_windows: 8}
   threads: 1
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 35}
 jobs: 2
 quickstart:
-  minutes: 15
+  minutes: 23
   gap: memory_gap
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
