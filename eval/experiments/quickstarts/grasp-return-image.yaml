@@ -26,7 +26,7 @@ groups:
   encoder: {context: [2], evaluate: false}
   frozen: {context: [4, 48], encoder_from: encoder, encoder_checkpoint: latest}
 quickstart:
-  minutes: 100
+  minutes: 45
   gap: memory_gap_side
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
