@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from lcdp.datagen.dataset import Dataset, DatasetWriter, read_only
 from lcdp.datagen.analytics import episode_analytics, summarize
-from lcdp.datagen.rollout import Episode, dataset_keys, run_episode
+from lcdp.datagen.rollout import Episode, ExecutionNoise, dataset_keys, run_episode
 
 _worker_state: dict = {}
 
@@ -32,20 +32,24 @@ def make_expert(task: str, scene):
     return lcdp.envs.get_task(task).make_expert(scene)
 
 
-def _init_worker(task_def, images: bool) -> None:
+def _init_worker(task_def, images: bool, noise: ExecutionNoise | None = None) -> None:
     """Build this process's env and expert. The worker gets the TaskDef itself, not its name: a task
     registered at run time in the parent (`TASKS.register`) is not in a fresh process's registry."""
     from lcdp.lifetime import die_with_parent
 
     die_with_parent()  # a killed `lcdp datagen` leaves no worker behind
     env = task_def.make_env(cameras=images)
-    _worker_state.update(task=task_def, env=env, expert=task_def.make_expert(env.scene))
+    _worker_state.update(task=task_def, env=env, expert=task_def.make_expert(env.scene), noise=noise)
 
 
 def run_expert_episode(seed: int, mode: str) -> Episode:
     """One expert demo in this process's env (see `_init_worker`)."""
     env, expert = _worker_state["env"], _worker_state["expert"]
-    episode = run_episode(env, expert, seed=seed, mode=mode, controller_rng=np.random.default_rng([seed, 1]))
+    noise = _worker_state.get("noise")
+    episode = run_episode(env, expert, seed=seed, mode=mode, controller_rng=np.random.default_rng([seed, 1]),
+                          noise=noise)
+    if noise is not None:
+        episode.info["execution_noise"] = {"std": noise.std, "tau": noise.tau, "dims": noise.dims}
     if episode.task_success:
         episode.info.update(episode_analytics(_worker_state["task"], env.scene, episode.frames))
     return episode
@@ -72,10 +76,12 @@ def check_out(out: str | Path, images: bool) -> None:
 
 
 def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, images: bool = True,
-             progress: bool = True) -> dict:
+             progress: bool = True, execution_noise: float = 0.0, noise_tau: float = 0.5) -> dict:
     """Fill the dataset at `out` up to `n` successful demos (n / modes per mode); returns a summary.
 
-    `task` is a registered task's name (or a `TaskDef`); it needs a scripted expert."""
+    `task` is a registered task's name (or a `TaskDef`); it needs a scripted expert. With
+    `execution_noise` > 0 (m), the expert's commanded position is executed perturbed (`ExecutionNoise`)
+    and recorded unperturbed."""
     import lcdp.envs
 
     for flag, value, least in (("--n", n, 1), ("--seed", seed, 0), ("--workers", workers, 1)):
@@ -85,6 +91,8 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
     if not task_def.has_expert:
         raise ValueError(f"task {task_def.name!r} has no scripted expert (tasks with one: "
                          f"{', '.join(lcdp.envs.TASKS.names(lambda t: t.has_expert))})")
+    noise = (ExecutionNoise(float(execution_noise), lcdp.envs.POSITION_DIMS[task_def.robot], float(noise_tau))
+             if execution_noise else None)
     check_out(out, images)
     task = task_def.name
     spec = task_def.spec
@@ -109,7 +117,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
     total = sum(need.values())
     bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
     ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task_def, images)) as pool:
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task_def, images, noise)) as pool:
         in_flight: dict[int, object] = {}
         planned = Counter()  # successes still possible from seeds in flight, per mode
 
@@ -176,6 +184,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
                                "n": len(contact_offsets)} if contact_offsets else None),
         "clipped_actions": ({"mean": float(np.mean(clipped)), "max": int(np.max(clipped)), "n": len(clipped)}
                             if clipped else None),
+        "execution_noise": None if noise is None else {"std": noise.std, "tau": noise.tau, "dims": noise.dims},
         "seconds": round(time.time() - started, 1),
     }
 
@@ -189,6 +198,10 @@ def print_summary(summary: dict) -> None:
         print(f"  mode {mode:<8} {count:>5} episodes   expert success this run {s['k']}/{s['n']} ({rate})")
     for failure in summary["failures"][:10]:
         print(f"  failed: seed {failure['seed']} ({failure['mode']}): {failure['reason']}")
+    if summary.get("execution_noise"):
+        e = summary["execution_noise"]
+        print(f"  execution noise (DART): std {1000 * e['std']:.1f} mm, correlation time {e['tau']} s on the "
+              f"commanded position; actions recorded unperturbed")
     print(f"  frames {summary['frames']}, on disk {summary['bytes_on_disk'] / 1e6:.1f} MB")
     if summary["memory_gap"]:
         g = summary["memory_gap"]

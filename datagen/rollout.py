@@ -7,6 +7,7 @@ follows the last action is not kept.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 
@@ -64,17 +65,64 @@ def episode_record(info: dict) -> dict:
     return record
 
 
+@dataclass(frozen=True)
+class ExecutionNoise:
+    """Perturb the executed action, record the expert's own (DART: Laskey et al., 2017).
+
+    A scripted expert that never errs shows a policy no way back from the small errors it will make;
+    with its commands perturbed while it still corrects closed loop, the demos visit states just
+    off the expert's path, labelled with the expert's correction. The perturbation is an
+    Ornstein-Uhlenbeck process (stationary standard deviation `std`, correlation time `tau` seconds)
+    on the first `dims` action entries, the commanded position (2 for the pusher, 3 for the arm).
+    A command repeated from the previous step (the expert holding still, e.g. resting at neutral) is
+    executed as it is, so rests stay rests and the memory gap keeps its meaning.
+    """
+
+    std: float
+    dims: int
+    tau: float = 0.5
+
+    def __post_init__(self):
+        if not (self.std >= 0 and math.isfinite(self.std)):
+            raise ValueError(f"execution noise std must be a finite number >= 0, got {self.std!r}")
+        if not (self.tau > 0 and math.isfinite(self.tau)):
+            raise ValueError(f"execution noise correlation time must be > 0 s, got {self.tau!r}")
+        if self.dims < 1:
+            raise ValueError(f"execution noise needs at least one action entry, got dims={self.dims!r}")
+
+    def sequence(self, dt: float, rng: np.random.Generator):
+        """An endless stream of offsets, one per control step, starting from the stationary distribution."""
+        keep = math.exp(-dt / self.tau)
+        offset = rng.normal(0.0, self.std, self.dims)
+        while True:
+            yield offset
+            offset = keep * offset + math.sqrt(1.0 - keep * keep) * rng.normal(0.0, self.std, self.dims)
+
+
 def run_episode(env, controller, *, seed: int | None = None, mode: str | None = None, initial_condition=None,
-                controller_rng: np.random.Generator | None = None, max_steps: int | None = None) -> Episode:
-    """Roll out `controller` (with `reset(ic, rng)` and `act(obs)`) until the episode is done."""
+                controller_rng: np.random.Generator | None = None, max_steps: int | None = None,
+                noise: ExecutionNoise | None = None) -> Episode:
+    """Roll out `controller` (with `reset(ic, rng)` and `act(obs)`) until the episode is done.
+
+    With `noise`, each action that moves is executed perturbed (the recorded one is the controller's)."""
     obs, info = env.reset(seed=seed, mode=mode, initial_condition=initial_condition)
     ic = env.initial_condition
     controller.reset(ic, controller_rng if controller_rng is not None else np.random.default_rng([seed or 0, 1]))
+    offsets = (noise.sequence(env.scene.control_period, np.random.default_rng([seed or 0, 2]))
+               if noise is not None and noise.std > 0 else None)
     recorder = FrameRecorder()
+    previous = None
     while not info["done"] and (max_steps is None or len(recorder) < max_steps):
         action = np.asarray(controller.act(obs), dtype=np.float32)
         recorder.add(obs, action)
-        obs, info = env.step(action)
+        executed = action
+        if offsets is not None:
+            offset = next(offsets)
+            if previous is None or not np.array_equal(action, previous):
+                executed = action.copy()
+                executed[:noise.dims] += offset
+        previous = action
+        obs, info = env.step(executed)
     return Episode(
         frames=recorder.frames(),
         initial_condition=ic.to_dict(),

@@ -7,7 +7,7 @@
 
 from __future__ import annotations
 
-from lcdp.envs.tasks import ARM, PUSHER, TASKS, TaskDef, TeleopView, UnknownTask, get_task
+from lcdp.envs.tasks import ARM, POSITION_DIMS, PUSHER, TASKS, TaskDef, TeleopView, UnknownTask, get_task
 
 __all__ = ["ARM", "PUSHER", "TASKS", "TaskDef", "TeleopView", "UnknownTask", "get_task", "make", "make_scene",
            "task_spec"]

@@ -34,6 +34,7 @@ ENTRY_POINT_GROUP = "lcdp.tasks"
 PUSHER = "planar_pusher"  # a cylindrical pusher moving in the table plane (2-D actions)
 ARM = "arm"  # a 7-joint arm with a parallel-jaw gripper (13-D end-effector actions)
 ROBOTS = (PUSHER, ARM)
+POSITION_DIMS = {PUSHER: 2, ARM: 3}  # the leading action entries that are a commanded position (m)
 
 
 @dataclass(frozen=True)

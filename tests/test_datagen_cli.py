@@ -49,6 +49,19 @@ def test_datagen_does_not_depend_on_the_number_of_workers(tmp_path):
     np.testing.assert_array_equal(states[0], states[1])
 
 
+def test_datagen_execution_noise_is_recorded_and_bad_values_refused(tmp_path):
+    out = tmp_path / "dart.zarr"
+    summary = json.loads(lcdp("datagen", "push-return", "--n", "2", "--out", str(out), "--no-images",
+                              "--execution-noise", "0.004", "--quiet").stdout.strip().splitlines()[-1])
+    assert summary["execution_noise"] == {"std": 0.004, "tau": 0.5, "dims": 2}
+    ds = Dataset(out)
+    assert all(ds.episode_meta(i).info["execution_noise"]["std"] == 0.004 for i in range(2))
+    proc = lcdp("datagen", "push-return", "--n", "2", "--out", str(tmp_path / "bad.zarr"), "--no-images",
+                "--execution-noise", "-0.01", check=False)
+    assert proc.returncode == 2 and "execution noise std must be" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "bad.zarr").exists()
+
+
 def test_datagen_refuses_a_foreign_path(tmp_path):
     (tmp_path / "notes").mkdir()
     (tmp_path / "notes" / "a.txt").write_text("x")

@@ -42,6 +42,7 @@ class DataGrid:
     seed: int = 0
     images: bool = True
     workers: int = 1
+    execution_noise: float = 0.0  # m; > 0: DART demos (`lcdp datagen --execution-noise`)
 
 
 # Fields of the training config that the grid itself sets for each cell.

@@ -86,6 +86,8 @@ def datagen_command(config: SweepConfig, n: int) -> list[str]:
     d = config.data
     cmd = ["datagen", config.task, "--n", str(n), "--out", str(dataset_path(config, n)), "--seed", str(d.seed),
            "--workers", str(d.workers), "--quiet"]
+    if d.execution_noise:
+        cmd += ["--execution-noise", str(d.execution_noise)]
     return cmd + ([] if d.images else ["--no-images"])
 
 
