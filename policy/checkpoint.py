@@ -240,6 +240,7 @@ def load_encoder_from(policy, ckpt_path: str | Path) -> dict:
     checks = {
         "cameras": (list(src_task.get("cameras", [])), policy.cameras),
         "image_shape": (list(src_task.get("image_shape", [])), list(policy.task["image_shape"])),
+        "trunk_stride": (src_cfg.get("trunk_stride", 32), policy.cfg.trunk_stride),
     }
     for name, (a, b) in checks.items():
         if a != b:

@@ -145,6 +145,8 @@ class PolicyConfig:
     # observation encoder (image policies)
     resnet_width: int | None = knob(None, "ResNet-18 width (64 is the standard network; from the preset)")
     keypoints: int = knob(32, "spatial-softmax keypoints per camera (2 x keypoints features)")
+    trunk_stride: int = knob(32, "ResNet-18 output stride: 32 (standard: 4x4 keypoint maps from a 112 crop) "
+                                 "or 16 (the last stage does not downsample: 7x7 maps, same weights)")
     feature_dim: int = knob(64, "per-camera feature after the keypoint projection")
     crop_shape: list[int] | None = knob(None, "[H, W] of the image crop; None: 7/8 of the image (128 -> 112)")
     # denoisers (None: from the preset)
@@ -224,6 +226,8 @@ class PolicyConfig:
             raise ConfigError(f"dit_dim {self.dit_dim} must divide by dit_heads {self.dit_heads}")
         if self.down_dims and self.attn_heads and any(d % self.attn_heads for d in self.down_dims):
             raise ConfigError(f"every down_dim must divide by attn_heads={self.attn_heads}")
+        if self.trunk_stride not in (16, 32):
+            raise ConfigError(f"trunk_stride must be 16 or 32, got {self.trunk_stride}")
         if self.crop_shape is not None and (len(self.crop_shape) != 2 or min(self.crop_shape) < 8):
             raise ConfigError(f"crop_shape must be [H, W] with H, W >= 8, got {self.crop_shape}")
         if self.num_inference_steps < 1 or self.num_train_timesteps < self.num_inference_steps:

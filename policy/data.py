@@ -231,7 +231,8 @@ def to_torch(batch: dict, device: torch.device) -> dict:
 def encoder_hash(policy) -> str:
     """sha256 over the encoder's weights (names, shapes, bytes) and the crop it embeds with."""
     h = hashlib.sha256()
-    h.update(json.dumps({"crop": list(policy.crop), "cameras": policy.cameras}).encode())
+    h.update(json.dumps({"crop": list(policy.crop), "cameras": policy.cameras,
+                         "stride": policy.cfg.trunk_stride}).encode())
     for name, t in sorted(policy.encoder.state_dict().items()):
         h.update(name.encode())
         h.update(str(tuple(t.shape)).encode())

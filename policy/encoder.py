@@ -6,6 +6,8 @@ the classifier; every BatchNorm is a GroupNorm with channels // 16 groups (as ro
 Policy do). The head is robomimic's spatial softmax: a 1x1 conv to K keypoint maps, a softmax over
 each map, the expected (x, y) of each keypoint (2K numbers), then a linear layer to `feature_dim`.
 With width 64, K = 32 and feature_dim = 64 one camera has 11.20M parameters, two 22.39M.
+`stride=16` keeps the last stage at the third stage's resolution (its first block does not
+downsample): the same weights, 7x7 keypoint maps from a 112x112 crop instead of 4x4.
 """
 
 from __future__ import annotations
@@ -37,16 +39,18 @@ class BasicBlock(nn.Module):
 
 
 class ResNet18Trunk(nn.Module):
-    """ResNet-18 convolutional trunk (no pooling head); output stride 32."""
+    """ResNet-18 convolutional trunk (no pooling head); output stride 32 (or 16)."""
 
-    def __init__(self, width: int = 64):
+    def __init__(self, width: int = 64, stride: int = 32):
         super().__init__()
+        if stride not in (16, 32):
+            raise ValueError(f"ResNet-18 output stride must be 16 or 32, got {stride}")
         w = [width, 2 * width, 4 * width, 8 * width]
         self.stem = nn.Sequential(nn.Conv2d(3, w[0], 7, 2, 3, bias=False), _gn(w[0]), nn.ReLU(), nn.MaxPool2d(3, 2, 1))
         stages, c_in = [], w[0]
         for i, c in enumerate(w):
-            stride = 1 if i == 0 else 2
-            stages.append(nn.Sequential(BasicBlock(c_in, c, stride), BasicBlock(c, c, 1)))
+            first = 1 if i == 0 or (i == 3 and stride == 16) else 2
+            stages.append(nn.Sequential(BasicBlock(c_in, c, first), BasicBlock(c, c, 1)))
             c_in = c
         self.stages = nn.Sequential(*stages)
         self.out_channels = w[-1]
@@ -78,9 +82,9 @@ class SpatialSoftmax(nn.Module):
 class CameraEncoder(nn.Module):
     """uint8-range image batch N x 3 x H x W (already cropped, float in [0, 1]) -> N x feature_dim."""
 
-    def __init__(self, width: int, keypoints: int, feature_dim: int):
+    def __init__(self, width: int, keypoints: int, feature_dim: int, stride: int = 32):
         super().__init__()
-        self.trunk = ResNet18Trunk(width)
+        self.trunk = ResNet18Trunk(width, stride)
         self.pool = SpatialSoftmax(self.trunk.out_channels, keypoints)
         self.out = nn.Linear(2 * keypoints, feature_dim)
 
@@ -91,10 +95,10 @@ class CameraEncoder(nn.Module):
 class ImageEncoder(nn.Module):
     """One CameraEncoder per camera; frames are folded into the batch so weights are shared in time."""
 
-    def __init__(self, cameras: list[str], width: int, keypoints: int, feature_dim: int):
+    def __init__(self, cameras: list[str], width: int, keypoints: int, feature_dim: int, stride: int = 32):
         super().__init__()
         self.cameras = list(cameras)
-        self.nets = nn.ModuleDict({c: CameraEncoder(width, keypoints, feature_dim) for c in self.cameras})
+        self.nets = nn.ModuleDict({c: CameraEncoder(width, keypoints, feature_dim, stride) for c in self.cameras})
         self.out_dim = feature_dim * len(self.cameras)
 
     def forward(self, images: dict[str, torch.Tensor]) -> torch.Tensor:

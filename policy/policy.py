@@ -116,7 +116,8 @@ class DiffusionPolicy(nn.Module):
             self.image_feature_dim = 0
             self.frame_dim = self.state_dim + self.proprio_dim
         else:
-            self.encoder = ImageEncoder(self.cameras, cfg.resnet_width, cfg.keypoints, cfg.feature_dim)
+            self.encoder = ImageEncoder(self.cameras, cfg.resnet_width, cfg.keypoints, cfg.feature_dim,
+                                        cfg.trunk_stride)
             self.image_feature_dim = self.encoder.out_dim
             self.frame_dim = self.image_feature_dim + self.proprio_dim
             h, w = self.task["image_shape"][:2]

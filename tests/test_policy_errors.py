@@ -61,6 +61,10 @@ def test_checkpoint_of_other_task_or_arch(ckpt, tmp_path):
     other = DiffusionPolicy(PolicyConfig(arch="dit", context=2), task_meta("grasp-return", 32, 13, 13))
     with pytest.raises(CheckpointError, match="trained on task 'push-return'"):
         load_encoder_from(other, ckpt)
+    # same weights' shapes, another output stride: the keypoints would mean something else
+    finer = DiffusionPolicy(PolicyConfig(arch="unet_xattn", context=2, trunk_stride=16), task_meta(image_size=32))
+    with pytest.raises(CheckpointError, match="trunk_stride 32 differ from this run's 16"):
+        load_encoder_from(finer, ckpt)
     # weights of another arch under this config
     dit = DiffusionPolicy(PolicyConfig(arch="dit", context=2), task_meta(image_size=32))
     save_checkpoint(tmp_path / "dit", dit, {"train": {}}, step=0)

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from lcdp.policy import train as train_mod
-from lcdp.policy.config import ConfigError, RunConfig, horizon_for, parse_past
+from lcdp.policy.config import ConfigError, PolicyConfig, RunConfig, horizon_for, parse_past
 
 
 def _dry(capsys, *argv):
@@ -73,3 +73,16 @@ def test_yaml_config_and_overrides(tmp_path):
     assert cfg.policy.context == 20 and cfg.policy.arch == "dit" and cfg.policy.min_context == 4
     with pytest.raises(ConfigError):
         train_mod.build_config(p.parse_args(["--arch", "dit", "--context", "4", "--past", "short:9"]))
+
+
+def test_stride_16_trunk_keeps_the_weights_and_doubles_the_keypoint_maps():
+    import torch
+
+    from lcdp.policy.encoder import ResNet18Trunk
+
+    x = torch.zeros(1, 3, 112, 112)
+    standard, finer = ResNet18Trunk(8, 32), ResNet18Trunk(8, 16)
+    assert standard(x).shape[-2:] == (4, 4) and finer(x).shape[-2:] == (7, 7)
+    assert {k: v.shape for k, v in standard.state_dict().items()} == {k: v.shape for k, v in finer.state_dict().items()}
+    with pytest.raises(ConfigError, match="trunk_stride must be 16 or 32"):
+        PolicyConfig(trunk_stride=8).validate()
