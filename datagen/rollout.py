@@ -75,7 +75,7 @@ class ExecutionNoise:
     Ornstein-Uhlenbeck process (stationary standard deviation `std`, correlation time `tau` seconds)
     on the first `dims` action entries, the commanded position (2 for the pusher, 3 for the arm).
     A command repeated from the previous step (the expert holding still, e.g. resting at neutral) is
-    executed as it is, so rests stay rests and the memory gap keeps its meaning.
+    executed as it is, so rests stay rests and the memory gap keeps its meaning (`Perturbation`).
     """
 
     std: float
@@ -99,30 +99,45 @@ class ExecutionNoise:
             offset = keep * offset + math.sqrt(1.0 - keep * keep) * rng.normal(0.0, self.std, self.dims)
 
 
+class Perturbation:
+    """`ExecutionNoise` applied to one episode: `executed(action, controller)` is what the env runs.
+
+    Perturbed: every action that moves (a repeat of the previous one is a hold, run as it is), unless
+    the controller's `perturbable` says no (an expert marks the moments where noise would leave a
+    trace it must not, e.g. the end of a push into a place whose pose must not reveal the side)."""
+
+    def __init__(self, noise: ExecutionNoise, dt: float, seed: int):
+        self.noise = noise
+        self._offsets = noise.sequence(dt, np.random.default_rng([seed, 2]))
+        self._previous = None
+
+    def executed(self, action: np.ndarray, controller) -> np.ndarray:
+        offset = next(self._offsets)  # drawn every step, so where noise is off does not shift the rest
+        moving = self._previous is None or not np.array_equal(action, self._previous)
+        self._previous = action
+        if not moving or not getattr(controller, "perturbable", True):
+            return action
+        executed = action.copy()
+        executed[:self.noise.dims] += offset
+        return executed
+
+
 def run_episode(env, controller, *, seed: int | None = None, mode: str | None = None, initial_condition=None,
                 controller_rng: np.random.Generator | None = None, max_steps: int | None = None,
                 noise: ExecutionNoise | None = None) -> Episode:
     """Roll out `controller` (with `reset(ic, rng)` and `act(obs)`) until the episode is done.
 
-    With `noise`, each action that moves is executed perturbed (the recorded one is the controller's)."""
+    With `noise`, actions are executed perturbed (`Perturbation`); the recorded ones are the controller's."""
     obs, info = env.reset(seed=seed, mode=mode, initial_condition=initial_condition)
     ic = env.initial_condition
     controller.reset(ic, controller_rng if controller_rng is not None else np.random.default_rng([seed or 0, 1]))
-    offsets = (noise.sequence(env.scene.control_period, np.random.default_rng([seed or 0, 2]))
+    perturb = (Perturbation(noise, env.scene.control_period, seed or 0)
                if noise is not None and noise.std > 0 else None)
     recorder = FrameRecorder()
-    previous = None
     while not info["done"] and (max_steps is None or len(recorder) < max_steps):
         action = np.asarray(controller.act(obs), dtype=np.float32)
         recorder.add(obs, action)
-        executed = action
-        if offsets is not None:
-            offset = next(offsets)
-            if previous is None or not np.array_equal(action, previous):
-                executed = action.copy()
-                executed[:noise.dims] += offset
-        previous = action
-        obs, info = env.step(executed)
+        obs, info = env.step(action if perturb is None else perturb.executed(action, controller))
     return Episode(
         frames=recorder.frames(),
         initial_condition=ic.to_dict(),

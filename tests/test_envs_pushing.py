@@ -168,8 +168,12 @@ def test_footprints_come_from_the_model_files(push_return):
         scene.spawn_markers["right"]).area < 1e-12
 
 
-def test_block_pose_at_center_has_the_same_distribution_for_both_sides():
-    """Nothing but memory tells the side: 50 expert demos per side, block pose when the pusher is at neutral."""
+@pytest.mark.parametrize("noise_std", [0.0, 0.008])
+def test_block_pose_at_center_has_the_same_distribution_for_both_sides(noise_std):
+    """Nothing but memory tells the side: 50 expert demos per side, block pose when the pusher is at
+    neutral; also with datagen's execution noise (DART), which must not leave a trace of the side."""
+    from functools import partial
+
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
@@ -179,8 +183,9 @@ def test_block_pose_at_center_has_the_same_distribution_for_both_sides():
 
     jobs = [(1000 + seed, mode) for seed in range(50) for mode in ("left", "right")]
     with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
-        halves = list(pool.map(center_poses, [jobs[0::2], jobs[1::2]]))
+        halves = list(pool.map(partial(center_poses, noise_std=noise_std), [jobs[0::2], jobs[1::2]]))
     left, right = halves  # jobs alternate left, right
+    assert min(len(left), len(right)) >= 40  # with noise, the few whose block misses the center are left out
     spread = np.sqrt((left.var(0) + right.var(0)) / 2)
     for j, name in enumerate(("x", "y", "yaw")):
         assert abs(left[:, j].mean() - right[:, j].mean()) < 0.35 * spread[j], name

@@ -37,6 +37,10 @@ class Logged:
     def reset(self, ic, rng):
         self.controller.reset(ic, rng)
 
+    @property
+    def perturbable(self):
+        return self.controller.perturbable
+
     def act(self, obs):
         self.actions.append(np.array(self.controller.act(obs), dtype=np.float32))
         return self.actions[-1]

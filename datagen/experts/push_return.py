@@ -8,6 +8,10 @@ speed, slowing near the goal. The center target gets a random offset drawn indep
 mode, so the block's pose at the center carries no trace of the side it came from; the neutral
 position is one fixed point reached at the end of every retreat, and the expert waits there for a
 fixed time before it leaves for the return push.
+
+With datagen's execution noise (DART), `perturbable` keeps the end of each push and the retreat
+from it noise-free: a pusher can only push, so noise there would carry the block on past the
+goal, in the direction it came from, and the block's pose at the center would reveal the side.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ class PushExpertConfig:
     center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
+    clean_finish: float = 0.03  # m from a push's goal on, actions are not perturbed (`perturbable`)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -64,6 +69,7 @@ class PushReturnExpert:
         self.waypoints: list[np.ndarray] = []
         self.command = np.array(initial_condition.robot_xy, dtype=float)
         self.wait_left = c.wait_steps
+        self._finishing = False
 
     # ---- helpers -------------------------------------------------------------------------------
     def _move_toward(self, target: np.ndarray, speed: float) -> bool:
@@ -103,6 +109,7 @@ class PushReturnExpert:
         n = np.array([-u[1], u[0]])
         along, cross = float((block - goal) @ u), float((block - goal) @ n)
         speed = min(c.push_speed, max(c.final_speed, 1.5 * -along))
+        self._finishing = along >= -c.clean_finish
         if along >= -0.5 * speed * self.dt:
             # Stop within half a step of the goal (no bias toward the side pushed from) and stop
             # pressing: the PD lag behind the command would otherwise push the block on.
@@ -118,6 +125,14 @@ class PushReturnExpert:
         contact = block - normal * (BLOCK_HALF + PUSHER_RADIUS) + tangent * s
         self._move_toward(contact + normal * c.push_depth, speed)
         return False
+
+    @property
+    def perturbable(self) -> bool:
+        """Whether datagen's execution noise may perturb the command just returned: not from the
+        last `clean_finish` of a push on, through the retreat to neutral and the wait there."""
+        if self.phase in ("push_center", "push_return"):
+            return not self._finishing
+        return self.phase in ("approach_center", "approach_return")
 
     # ---- the phase machine ---------------------------------------------------------------------
     def _approach(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray, push_phase: str) -> None:
@@ -157,11 +172,14 @@ class PushReturnExpert:
         return self.command.copy()
 
 
-def center_poses(jobs, task: str = "push-return") -> np.ndarray:
+def center_poses(jobs, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
     """For (seed, mode) jobs: the block's pose (x, y, yaw) when the expert has reached neutral after
-    pushing it to the center. A module-level function so a process pool can run it (the
+    pushing it to the center, with datagen's execution noise of `noise_std` (m) as datagen runs it.
+    With noise, a demo whose block misses the center marker is left out, as datagen would drop it;
+    without, that is an error. A module-level function so a process pool can run it (the
     side-independence check of the center pose)."""
     import lcdp.envs
+    from lcdp.datagen.rollout import ExecutionNoise, Perturbation
 
     env = lcdp.envs.make(task, cameras=False)
     expert = PushReturnExpert(env.scene)
@@ -169,11 +187,15 @@ def center_poses(jobs, task: str = "push-return") -> np.ndarray:
     for seed, mode in jobs:
         obs, info = env.reset(seed=seed, mode=mode)
         expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
+        perturb = Perturbation(ExecutionNoise(noise_std, 2), env.scene.control_period, seed) if noise_std else None
         while expert.phase != "wait":
-            obs, info = env.step(expert.act(obs))
+            action = expert.act(obs)
+            obs, info = env.step(action if perturb is None else perturb.executed(action, expert))
             if info["done"]:
                 raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the wait at neutral")
         if [e["event"] for e in info["events"]] != ["center", "neutral"]:
+            if noise_std:
+                continue
             raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the wait")
         out.append(obs["state"][:3])
     return np.array(out)

@@ -3,10 +3,13 @@
 # policies (tiny preset) at T_o = 4, which cannot see which marker the block came from when it must
 # act on it, and T_o = 32, the smallest of the paper's push-and-return contexts that spans the memory
 # gap (G = 21 frames). Both train at once (one core each), then 100 trials each (50 per side), 25
-# trials at a time per worker with one batched denoiser call per tick.
+# trials at a time per worker with one batched denoiser call per tick. The demos are recorded with
+# execution noise (DART, 4 mm, `lcdp datagen --execution-noise`): the expert's pushes are executed
+# perturbed and recorded as commanded, so the demos show the corrections a policy needs when its own
+# pushes drift (README, "Push-and-return").
 task: push-return
 out: runs/quickstart-push-return
-data: {n: [48], seed: 0, images: false, workers: 2}
+data: {n: [48], seed: 0, images: false, workers: 2, execution_noise: 0.004}
 train:
   arch: [unet_xattn]
   obs: state
