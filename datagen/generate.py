@@ -75,6 +75,23 @@ def check_out(out: str | Path, images: bool) -> None:
         raise ValueError(f"--out {out} is not writable{where}: choose a writable --out")
 
 
+def check_noise(out: str | Path, noise: ExecutionNoise | None) -> None:
+    """Refuse to append demos to a scripted dataset recorded with another execution noise."""
+    out = Path(out)
+    if not (out / ".zgroup").exists():
+        return
+    existing = Dataset(out)
+    if not existing.n_episodes or existing.episode_meta(0).source != "scripted":
+        return
+    stored = existing.episode_meta(0).info.get("execution_noise")
+    asked = None if noise is None else {"std": noise.std, "tau": noise.tau, "dims": noise.dims}
+    if stored != asked:
+        def say(e):
+            return "no execution noise" if e is None else f"execution noise std {e['std']} m, tau {e['tau']} s"
+        raise ValueError(f"--out {out} holds demos recorded with {say(stored)}; this run asks for {say(asked)}: "
+                         "choose another --out (one dataset, one noise)")
+
+
 def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, images: bool = True,
              progress: bool = True, execution_noise: float = 0.0, noise_tau: float = 0.5) -> dict:
     """Fill the dataset at `out` up to `n` successful demos (n / modes per mode); returns a summary.
@@ -94,6 +111,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
     noise = (ExecutionNoise(float(execution_noise), lcdp.envs.POSITION_DIMS[task_def.robot], float(noise_tau))
              if execution_noise else None)
     check_out(out, images)
+    check_noise(out, noise)
     task = task_def.name
     spec = task_def.spec
     modes = list(spec.modes)

@@ -56,6 +56,9 @@ def test_datagen_execution_noise_is_recorded_and_bad_values_refused(tmp_path):
     assert summary["execution_noise"] == {"std": 0.004, "tau": 0.5, "dims": 2}
     ds = Dataset(out)
     assert all(ds.episode_meta(i).info["execution_noise"]["std"] == 0.004 for i in range(2))
+    proc = lcdp("datagen", "push-return", "--n", "4", "--out", str(out), "--no-images", check=False)
+    assert proc.returncode == 2 and "recorded with execution noise std 0.004" in proc.stderr
+    assert Dataset(out).n_episodes == 2  # nothing appended
     proc = lcdp("datagen", "push-return", "--n", "2", "--out", str(tmp_path / "bad.zarr"), "--no-images",
                 "--execution-noise", "-0.01", check=False)
     assert proc.returncode == 2 and "execution noise std must be" in proc.stderr and "Traceback" not in proc.stderr

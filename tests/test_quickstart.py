@@ -5,7 +5,7 @@ import argparse
 import pytest
 
 from lcdp.eval.experiments import quickstart as qs
-from lcdp.eval.experiments.sweep import cell_run_config, cells
+from lcdp.eval.experiments.sweep import cell_run_config, cells, datagen_command
 from lcdp.eval.metrics import rate
 
 
@@ -41,6 +41,16 @@ def test_bad_requests_are_refused_with_a_message():
         qs.configure(_args("--task", "push-x"))
     with pytest.raises(ValueError, match="--trials must be at least 1"):
         qs.configure(_args("--trials", "0"))
+    with pytest.raises(ValueError, match="--execution-noise must be a finite number >= 0"):
+        qs.configure(_args("--task", "push-return", "--execution-noise", "-0.004"))
+
+
+def test_push_return_demos_carry_execution_noise_and_the_flag_turns_it_off(tmp_path):
+    sweep = qs.configure(_args("--task", "push-return", "--out", str(tmp_path))).sweep
+    assert sweep.data.execution_noise == 0.004
+    assert datagen_command(sweep, 48)[-3:] == ["--execution-noise", "0.004", "--no-images"]
+    sweep = qs.configure(_args("--task", "push-return", "--execution-noise", "0", "--out", str(tmp_path))).sweep
+    assert "--execution-noise" not in datagen_command(sweep, 48)
 
 
 def test_claims_judge_rates_and_intervals():

@@ -137,6 +137,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--n", type=int, default=None, help="scripted demos (one data scale instead of the quickstart's)")
     parser.add_argument("--time-limit", type=float, default=None, help="seconds per trial")
     parser.add_argument("--workers", type=int, default=None, help="processes for datagen and each evaluation")
+    parser.add_argument("--execution-noise", type=float, default=None, metavar="STD",
+                        help="DART noise of the scripted demos in m (`lcdp datagen --execution-noise`); 0 turns it "
+                             "off (default: the quickstart's); give a new --out, a dataset keeps its noise")
 
 
 def configure(args: argparse.Namespace) -> Quickstart:
@@ -144,8 +147,13 @@ def configure(args: argparse.Namespace) -> Quickstart:
     for flag in ("trials", "steps", "n", "workers"):
         if getattr(args, flag) is not None and getattr(args, flag) < 1:
             raise ValueError(f"--{flag.replace('_', '-')} must be at least 1")
+    noise = getattr(args, "execution_noise", None)
+    if noise is not None and not (noise >= 0 and math.isfinite(noise)):
+        raise ValueError(f"--execution-noise must be a finite number >= 0 (m), got {noise}")
     quickstart = Quickstart.load(quickstart_file(args.task, args.obs))
     sweep = quickstart.sweep
+    if noise is not None:
+        sweep.data.execution_noise = noise
     if args.out:
         sweep.out = str(args.out)
     if args.n:
