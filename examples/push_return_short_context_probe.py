@@ -1,10 +1,12 @@
 """Why a short-context push-and-return policy fails: phase confusion or closed-loop imprecision?
 
-The README's push-and-return quickstart section cites both numbers this script prints:
+The README's push-and-return quickstart section cites both numbers this script prints, for the
+quickstart run on noise-free demos (`lcdp quickstart --task push-return --execution-noise 0 --out
+runs/qs-pr-clean`):
 
     python3 examples/push_return_short_context_probe.py \
-        runs/quickstart-push-return/data/push-return-n48.zarr \
-        runs/quickstart-push-return/cells/n48-unet_xattn-state-T4-fixed-s0/train/checkpoints/latest \
+        runs/qs-pr-clean/data/push-return-n48.zarr \
+        runs/qs-pr-clean/cells/n48-unet_xattn-state-T4-fixed-s0/train/checkpoints/latest \
         [--trace-seed 1000000 --trace-mode left]
 
 1. Phase probe: for every demo, the policy's window at the last frame in which the block still moves
