@@ -16,10 +16,8 @@ train:
   obs: image
   history: [fixed]
   seeds: [0]
-  # as the state quickstart: sample prediction, lr 1e-3; the long policy predicts 16 past actions.
-  # trunk_stride 16: the ResNet's last stage keeps 7x7 keypoint maps (4x4 at stride 32) for the
-  # brick's pose at the regrasp (README, "The image quickstart")
-  policy: {preset: tiny, past: "short:16", prediction_type: sample, trunk_stride: 16}
+  # as the state quickstart: sample prediction, lr 1e-3; the long policy predicts 16 past actions
+  policy: {preset: tiny, past: "short:16", prediction_type: sample}
   train: {steps: 3000, batch_size: 32, lr: 1.0e-3, warmup_steps: 100, val_every: 1000, action_val_windows: 8}
   threads: 1
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 25}
