@@ -12,6 +12,7 @@ import json
 import multiprocessing as mp
 import time
 from collections import Counter
+from dataclasses import asdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -49,7 +50,7 @@ def run_expert_episode(seed: int, mode: str) -> Episode:
     episode = run_episode(env, expert, seed=seed, mode=mode, controller_rng=np.random.default_rng([seed, 1]),
                           noise=noise)
     if noise is not None:
-        episode.info["execution_noise"] = {"std": noise.std, "tau": noise.tau, "dims": noise.dims}
+        episode.info["execution_noise"] = asdict(noise)
     if episode.task_success:
         episode.info.update(episode_analytics(_worker_state["task"], env.scene, episode.frames))
     return episode
@@ -84,7 +85,7 @@ def check_noise(out: str | Path, noise: ExecutionNoise | None) -> None:
     if not existing.n_episodes or existing.episode_meta(0).source != "scripted":
         return
     stored = existing.episode_meta(0).info.get("execution_noise")
-    asked = None if noise is None else {"std": noise.std, "tau": noise.tau, "dims": noise.dims}
+    asked = None if noise is None else asdict(noise)
     if stored != asked:
         def say(e):
             return "no execution noise" if e is None else f"execution noise std {e['std']} m, tau {e['tau']} s"
@@ -202,7 +203,7 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
                                "n": len(contact_offsets)} if contact_offsets else None),
         "clipped_actions": ({"mean": float(np.mean(clipped)), "max": int(np.max(clipped)), "n": len(clipped)}
                             if clipped else None),
-        "execution_noise": None if noise is None else {"std": noise.std, "tau": noise.tau, "dims": noise.dims},
+        "execution_noise": None if noise is None else asdict(noise),
         "seconds": round(time.time() - started, 1),
     }
 
