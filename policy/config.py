@@ -148,6 +148,10 @@ class PolicyConfig:
     trunk_stride: int = knob(32, "ResNet-18 output stride: 32 (standard: 4x4 keypoint maps from a 112 crop) "
                                  "or 16 (the last stage does not downsample: 7x7 maps, same weights)")
     feature_dim: int = knob(64, "per-camera feature after the keypoint projection")
+    state_aux: float = knob(0.0, "image policies trained end to end: weight of an auxiliary loss, the MSE of a linear "
+                                 "head predicting each observed frame's normalised privileged state from its camera "
+                                 "features (teaches the encoder the object's pose; training only, never used to act); "
+                                 "0: off", flag=True)
     crop_shape: list[int] | None = knob(None, "[H, W] of the image crop; None: 7/8 of the image (128 -> 112)")
     # denoisers (None: from the preset)
     down_dims: list[int] | None = knob(None, "the UNets' three widths")
@@ -236,6 +240,11 @@ class PolicyConfig:
             raise ConfigError(f"norm_min_half must be >= 0, got {self.norm_min_half}")
         if self.n_action_steps < 1:
             raise ConfigError("n_action_steps must be >= 1")
+        if self.state_aux < 0:
+            raise ConfigError(f"state_aux must be >= 0, got {self.state_aux}")
+        if self.state_aux > 0 and self.obs != "image":
+            raise ConfigError("state_aux is an auxiliary target for an image encoder; a state policy observes the "
+                              "state already (set state_aux 0)")
 
 
 @dataclass
@@ -311,6 +320,9 @@ class RunConfig:
         """A validated copy, the policy resolved for this run's history schedule (see PolicyConfig.resolved)."""
         train = dataclasses.replace(self.train)
         train.validate()
+        if train.freeze_encoder and self.policy.state_aux > 0:
+            raise ConfigError("state_aux trains the image encoder, and --freeze-encoder freezes it: the auxiliary "
+                              "loss would teach it nothing (set state_aux 0 on the frozen stage)")
         return RunConfig(policy=self.policy.resolved(train.history), train=train)
 
     def to_dict(self) -> dict:

@@ -124,6 +124,13 @@ class DiffusionPolicy(nn.Module):
             self.crop = tuple(cfg.crop_shape) if cfg.crop_shape else (round(h * 7 / 8), round(w * 7 / 8))
             if self.crop[0] > h or self.crop[1] > w:
                 raise ValueError(f"crop {self.crop} is larger than the images {h}x{w}")
+        self.state_head = None
+        if cfg.state_aux > 0:
+            if not dims.get("state"):
+                raise ValueError(f"task {self.task['task']!r}: state_aux needs dims['state'] (pass --data)")
+            self.state_dim = int(dims["state"])
+            norm_dims["state"] = self.state_dim
+            self.state_head = nn.Linear(self.image_feature_dim, self.state_dim)
         self.normalizer = Normalizer(norm_dims, cfg.norm_min_half)
         self.denoiser = build_denoiser(cfg, self.action_dim, self.frame_dim)
         sched = dict(num_train_timesteps=cfg.num_train_timesteps, beta_schedule=cfg.beta_schedule,
@@ -169,6 +176,11 @@ class DiffusionPolicy(nn.Module):
             return ["state", "proprio"]
         return [f"{c}_image" for c in self.cameras] + ["proprio"]
 
+    def training_keys(self) -> list[str]:
+        """What a training window holds per frame: the observation, and the state the auxiliary head
+        predicts (state_aux)."""
+        return self.obs_keys() + (["state"] if self.state_head is not None else [])
+
     def _as_tensors(self, obs: Mapping[str, Any], lead: int) -> tuple[dict[str, torch.Tensor], tuple]:
         """Convert an observation mapping to tensors, folding `lead` leading dims into one."""
         device = self._device()
@@ -212,8 +224,9 @@ class DiffusionPolicy(nn.Module):
             return self.denoiser(sample, timesteps, frames, past)
         return self.denoiser(sample, timesteps, frames)
 
-    def compute_loss(self, batch: Mapping[str, torch.Tensor], noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
-        """Epsilon-prediction MSE for one batch.
+    def losses(self, batch: Mapping[str, torch.Tensor], noise: torch.Tensor, timesteps: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The training losses of one batch: `diffusion` (the denoiser's MSE against its target, noise or
+        the clean chunk), and with state_aux `state` (the auxiliary head's MSE on the normalised state).
 
         batch: `action` B x L x A (raw units), `past` (int P), and per frame B x m x ...: `proprio`
         plus either cropped images / `state`, or `image_emb` (B x m x image_feature_dim, cached).
@@ -225,12 +238,25 @@ class DiffusionPolicy(nn.Module):
         image_emb = batch.get("image_emb")
         if image_emb is not None:
             image_emb = image_emb.reshape(b * m, -1)
+        elif self.encoder is not None:
+            image_emb = self.image_features({f"{c}_image": flat[f"{c}_image"] for c in self.cameras})
         frames = self.frame_embedding(flat, image_emb).reshape(b, m, self.frame_dim)
         x0 = self.normalizer.normalize("action", action)
         noisy = self.train_scheduler.add_noise(x0, noise, timesteps)
         pred = self.denoise(noisy, timesteps, frames, int(batch["past"]))
         target = noise if self.cfg.prediction_type == "epsilon" else x0
-        return torch.mean((pred - target) ** 2)
+        out = {"diffusion": torch.mean((pred - target) ** 2)}
+        if self.state_head is not None:
+            state = self.normalizer.normalize("state", flat["state"].to(torch.float32))
+            out["state"] = torch.mean((self.state_head(image_emb.to(torch.float32)) - state) ** 2)
+        return out
+
+    def compute_loss(self, batch: Mapping[str, torch.Tensor], noise: torch.Tensor, timesteps: torch.Tensor) -> torch.Tensor:
+        """The training objective: the diffusion loss, plus state_aux times the auxiliary state loss."""
+        parts = self.losses(batch, noise, timesteps)
+        if "state" in parts:
+            return parts["diffusion"] + self.cfg.state_aux * parts["state"]
+        return parts["diffusion"]
 
     def forward(self, batch, noise, timesteps):  # DDP wraps forward: training loss
         return self.compute_loss(batch, noise, timesteps)

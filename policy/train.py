@@ -12,7 +12,9 @@ Config precedence: dataclass defaults < preset < `--config FILE` (YAML, sections
 from `--data` when given, else from the task registry, `lcdp.envs.get_task(TASK).spec`) and prints one JSON line
 `{"encoder_params", "denoiser_params", "total_params"}`.
 
-State policies (`--obs state`) condition on [state, proprio] per frame.
+State policies (`--obs state`) condition on [state, proprio] per frame. An image policy with
+`--state-aux W` also learns to predict each frame's state from its camera features (loss weight W;
+the validation reports that head's error as `state_mse`; `val_loss` stays the diffusion loss alone).
 With `--freeze-encoder`, images are center-cropped (no random crop), so embeddings can be cached: the
 cache lives beside the dataset (DATASET.lcdp-emb/<encoder hash>.safetensors) and training reads it
 instead of images (`--no-embedding-cache` computes the same frozen embeddings on the fly).
@@ -86,7 +88,7 @@ def _device(name: str, local_rank: int) -> torch.device:
 
 
 class MetricsLog:
-    FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "samples_per_s", "elapsed_s"]
+    FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "state_mse", "samples_per_s", "elapsed_s"]
 
     def __init__(self, path: Path, resume: bool, start: int = 0):
         self.path = path
@@ -151,14 +153,19 @@ def validate(model, src, cfg: RunConfig, device, val_specs, n_action: int | None
     from .data import to_torch
 
     model.eval()
-    losses, weights = [], []
+    losses, state_losses, weights = [], [], []
     for i, spec in enumerate(val_specs):
         batch = to_torch(src.load(spec), device)
         noise, t = _draw_noise(cfg.train.seed, 10_000_000 + i, 0, tuple(batch["action"].shape),
                                model.cfg.num_train_timesteps)
-        losses.append(float(model.compute_loss(batch, noise.to(device), t.to(device))))
+        parts = model.losses(batch, noise.to(device), t.to(device))
+        losses.append(float(parts["diffusion"]))
+        if "state" in parts:
+            state_losses.append(float(parts["state"]))
         weights.append(len(spec["idx"]))
     out = {"val_loss": float(np.average(losses, weights=weights))}
+    if state_losses:
+        out["state_mse"] = float(np.average(state_losses, weights=weights))
     n_act = cfg.train.action_val_windows if n_action is None else n_action
     if n_act > 0:
         errs = []
@@ -231,7 +238,7 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
 
     torch.manual_seed(tc.seed)
     policy = DiffusionPolicy(pc, task)
-    check_dataset(ds, policy.obs_keys() + ["action"], pc.context, tc.task)
+    check_dataset(ds, policy.training_keys() + ["action"], pc.context, tc.task)
     train_eps, val_eps = split_episodes(ds.n_episodes, tc.val_ratio, tc.seed)
     if not val_eps:
         say("warning: no validation episodes (one episode or --val-ratio 0); validating on training episodes")
@@ -257,8 +264,8 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     images = None
     if image_emb is None and policy.encoder is not None:
         images = resident_images(ds, [f"{c}_image" for c in policy.cameras])
-    train_src = WindowSource(ds, train_eps, policy.obs_keys(), past_h, crop, image_emb, images)
-    val_src = WindowSource(ds, val_eps or train_eps, policy.obs_keys(), past_h, crop, image_emb, images)
+    train_src = WindowSource(ds, train_eps, policy.training_keys(), past_h, crop, image_emb, images)
+    val_src = WindowSource(ds, val_eps or train_eps, policy.training_keys(), past_h, crop, image_emb, images)
 
     ema = EMA(policy, tc.ema_power, tc.ema_max_decay)
     params = [p for p in policy.parameters() if p.requires_grad]
@@ -357,7 +364,8 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
                 summary.update(vm)
                 kept = keeper.consider(done, vm, lambda p: ck.save_checkpoint(p, ema.model, run_dict, done, vm))
                 say(f"step {done}: loss {loss_val:.4f} val_loss {vm['val_loss']:.4f} "
-                    f"action_mse {vm.get('action_mse', float('nan')):.4f}{' kept: ' + ','.join(kept) if kept else ''}")
+                    f"action_mse {vm.get('action_mse', float('nan')):.4f}{state_note(vm)}"
+                    f"{' kept: ' + ','.join(kept) if kept else ''}")
             ck.save_checkpoint(latest, ema.model, run_dict, done, summary, train_state=(policy, ema, opt))
     bar.close()
     if pool is not None:
@@ -372,6 +380,10 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
     if main:
         summary["kept"] = keeper.kept()
     return summary
+
+
+def state_note(vm: dict) -> str:
+    return f" state_mse {vm['state_mse']:.4f}" if "state_mse" in vm else ""
 
 
 def keeper_end(keeper) -> set[int]:

@@ -100,12 +100,14 @@ def test_checkpoint_configs_of_todays_format_still_load():
               "kernel_size": 5, "n_groups": 8, "step_embed_dim": 32, "token_dim": 32, "attn_heads": 4, "ff_mult": 4,
               "dit_dim": 64, "dit_layers": 2, "dit_heads": 4, "num_train_timesteps": 100, "num_inference_steps": 10,
               "beta_schedule": "squaredcos_cap_v2", "prediction_type": "epsilon", "norm_min_half": 0.05,
-              "n_action_steps": 8, "trunk_stride": 16}
+              "n_action_steps": 8, "trunk_stride": 16, "state_aux": 0.5}
     cfg = policy_config_from_dict(stored)
     assert dataclasses.asdict(cfg) == stored and cfg.resolved() == cfg
-    older = {k: v for k, v in stored.items() if k not in ("norm_min_half", "prediction_type", "trunk_stride")}
+    older = {k: v for k, v in stored.items()
+             if k not in ("norm_min_half", "prediction_type", "trunk_stride", "state_aux")}
     assert policy_config_from_dict(older).norm_min_half == 0.0  # before the normaliser floor: plain min-max
     assert policy_config_from_dict(older).trunk_stride == 32  # before the option: the standard ResNet
+    assert policy_config_from_dict(older).state_aux == 0.0  # before the auxiliary state loss: none
     with pytest.raises(ConfigError, match="unknown key"):
         policy_config_from_dict({**stored, "archh": "dit"})
 

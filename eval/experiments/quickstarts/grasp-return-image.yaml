@@ -23,7 +23,9 @@ train:
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 25}
 jobs: 2
 groups:
-  encoder: {context: [2], evaluate: false}
+  # stage 1 also learns to predict the brick's pose (the privileged state) from each frame's camera
+  # features (policy.state_aux), so the embeddings the later stages freeze carry it
+  encoder: {context: [2], evaluate: false, policy: {state_aux: 1.0}}
   frozen: {context: [4, 48], encoder_from: encoder, encoder_checkpoint: latest}
 quickstart:
   minutes: 45
