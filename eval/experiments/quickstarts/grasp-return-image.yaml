@@ -1,7 +1,8 @@
 # `lcdp quickstart --obs image`: the paper's frozen-encoder chain on grasp-and-return, from images, on
 # a CPU. The same 24 scripted demos as the state quickstart, with both 128x128 cameras (center crop
 # 112x112). Stage 1 (`encoder`) trains a short-context image policy end to end (T_o = 2) so that its
-# ResNet-18 encoders learn the scene; it is not evaluated. Stage 2 (`frozen`) takes that encoder,
+# ResNet-18 encoders learn the scene, helped by an auxiliary target (a head predicting each frame's
+# privileged state from its camera features; training only); it is not evaluated. Stage 2 (`frozen`) takes that encoder,
 # freezes it, encodes every frame of the dataset once (the embedding cache) and trains two denoisers
 # on the cached embeddings side by side: T_o = 4, which cannot see which mat the brick came from, and
 # T_o = 48, the state quickstart's long context. Stage 3 evaluates both with Drake's rendering, 100
@@ -28,7 +29,7 @@ groups:
   encoder: {context: [2], evaluate: false, policy: {state_aux: 1.0}}
   frozen: {context: [4, 48], encoder_from: encoder, encoder_checkpoint: latest}
 quickstart:
-  minutes: 45
+  minutes: 30
   gap: memory_gap_side
   claims:
     - {cell: {context: 4}, metric: contextual_success, contains: 0.5,
