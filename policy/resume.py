@@ -100,9 +100,10 @@ def check_resume(state_dir: Path, cfg: RunConfig, task: dict, out: Path) -> None
                           "changing them (and with the run's own config.json), or train into another --out")
 
 
-def trim_metrics(path: Path, step: int) -> None:
+def trim_metrics(path: Path, step: int, fields: list[str] | None = None) -> None:
     """Drop the rows of metrics.csv after `step` (a resumed run writes them again), and a row a kill
-    cut off."""
+    cut off. `fields`: the columns the resumed run writes; a file written with other columns (by an
+    older lcdp) is rewritten with these, each kept value under its own name."""
     path = Path(path)
     if not path.is_file():
         return
@@ -114,6 +115,10 @@ def trim_metrics(path: Path, step: int) -> None:
         rows.pop()  # a row cut off by a kill
     kept = rows[:1] + [r for r in rows[1:] if len(r) == len(rows[0]) and _step_of(r) is not None
                        and _step_of(r) <= step]
+    if fields is not None and kept[0] != list(fields):
+        header = kept[0]
+        kept = [list(fields)] + [[dict(zip(header, r)).get(f, "") for f in fields] for r in kept[1:]]
+        rows = []  # rewrite
     if len(kept) != len(rows) or not text.endswith("\n"):
         buf = io.StringIO()
         csv.writer(buf, lineterminator="\r\n").writerows(kept)

@@ -94,7 +94,7 @@ class MetricsLog:
         self.path = path
         new = not (resume and path.is_file())
         if not new:
-            trim_metrics(path, start)
+            trim_metrics(path, start, self.FIELDS)
         self.f = open(path, "w" if new else "a", newline="")
         self.w = csv.DictWriter(self.f, fieldnames=self.FIELDS)
         if new:

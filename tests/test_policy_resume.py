@@ -53,3 +53,23 @@ def test_resume_matches_uninterrupted(dataset, tmp_path):
     assert policy.cfg.context == 3 and policy.cfg.min_context == 1
     with pytest.raises(CheckpointError, match="arch 'dit'"):
         load_policy(full, expect_arch="dit")
+
+
+def test_resumed_metrics_of_an_older_run_keep_every_value_under_its_column(tmp_path):
+    """A run begun before a metrics column existed (state_mse) resumes into one table, not shifted rows."""
+    import csv
+
+    from lcdp.policy.train import MetricsLog
+
+    path = tmp_path / "metrics.csv"
+    old = ["step", "loss", "lr", "m", "val_loss", "action_mse", "samples_per_s", "elapsed_s"]
+    path.write_text("\r\n".join([",".join(old), "10,0.5,0.001,2,,,90.0,3.1", "10,,,,0.3,0.29,,3.3",
+                                 "20,0.4,0.001,2,,,91.0,6.0"]) + "\r\n")
+    log = MetricsLog(path, resume=True, start=10)
+    log.write({"step": 20, "loss": 0.35, "val_loss": 0.25, "state_mse": 0.01})
+    log.close()
+    rows = list(csv.DictReader(path.open()))
+    assert list(rows[0]) == MetricsLog.FIELDS
+    assert [r["step"] for r in rows] == ["10", "10", "20"]  # the row past the resumed step is dropped
+    assert rows[0]["samples_per_s"] == "90.0" and rows[1]["action_mse"] == "0.29" and rows[1]["state_mse"] == ""
+    assert rows[2]["state_mse"] == "0.01" and rows[2]["loss"] == "0.35"
