@@ -38,9 +38,10 @@ def _off_neutral(values: np.ndarray, neutral: np.ndarray, tol: float) -> np.ndar
     return np.linalg.norm(values - neutral, axis=1) > tol
 
 
-def memory_gap(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray, tol: float = 1e-3) -> int:
-    """G for one demo. `robot_positions[t]` is observed at frame t; `commands[t]` is the action there;
-    the wait is the `final_rest`."""
+def memory_gap_frames(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray,
+                      tol: float = 1e-3) -> tuple[int, int]:
+    """(t_last, t_dep) of one demo (module docstring). `robot_positions[t]` is observed at frame t;
+    `commands[t]` is the action there; the wait is the `final_rest`."""
     rest = final_rest(robot_positions, commands, neutral, tol)
     if rest is None:
         raise ValueError("the demo never rests at the neutral configuration")
@@ -49,7 +50,13 @@ def memory_gap(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.nd
     before = np.flatnonzero(_off_neutral(robot_positions, neutral, tol)[:start])
     if len(leaving) == 0 or len(before) == 0:
         raise ValueError("the demo does not arrive at and then leave the neutral configuration")
-    return int(end + 1 + leaving[0]) - int(before[-1])
+    return int(before[-1]), int(end + 1 + leaving[0])
+
+
+def memory_gap(robot_positions: np.ndarray, commands: np.ndarray, neutral: np.ndarray, tol: float = 1e-3) -> int:
+    """G for one demo: t_dep - t_last (`memory_gap_frames`)."""
+    t_last, t_dep = memory_gap_frames(robot_positions, commands, neutral, tol)
+    return t_dep - t_last
 
 
 def summarize(gaps: list[int]) -> dict:
@@ -83,16 +90,17 @@ def first_contact_offset(scene, frames: dict, margin: float = 0.002) -> dict | N
     return None
 
 
-def side_gap(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> int | None:
-    """The memory gap that matters for this task, in frames: from the last observation that shows the
-    side (the last frame before the final rest at neutral in which the brick moved sideways, i.e.
-    the end of the carry to the center) to the first action after the rest that carries the brick
-    sideways (commanded opening below `closed` and the commanded y moving by more than `move` from
-    the previous action): the carry back to a mat, the first action that depends on the side.
+def side_gap_frames(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> tuple[int, int] | None:
+    """(t_shown, t_dep) for grasp-and-return: the last observation that shows the side (the last frame
+    before the final rest at neutral in which the brick moved sideways, i.e. the end of the carry to
+    the center) and the first action after the rest that carries the brick sideways (commanded
+    opening below `closed` and the commanded y moving by more than `move` from the previous action):
+    the carry back to a mat, the first action that depends on the side. None if the demo has no such
+    pair.
 
     Everything in between is side-independent by construction (lowering at the center, release,
-    retreat, the move to neutral, the rest, the re-grasp at the center), so this is much longer than
-    `memory_gap`'s G, which spans the rest alone. Both take the rest from `final_rest`."""
+    retreat, the move to neutral, the rest, the re-grasp at the center), so this gap is much longer
+    than `memory_gap`'s G, which spans the rest alone. Both take the rest from `final_rest`."""
     robot, command, neutral = scene.robot_and_command(frames)
     rest = final_rest(robot, command, neutral)
     if rest is None:
@@ -106,7 +114,22 @@ def side_gap(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> i
     side = np.flatnonzero(sideways)
     if len(shown) == 0 or len(side) == 0:
         return None
-    return int(side[0]) - int(shown[-1])
+    return int(shown[-1]), int(side[0])
+
+
+def side_gap(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> int | None:
+    """The memory gap that matters for grasp-and-return, in frames: t_dep - t_shown (`side_gap_frames`)."""
+    pair = side_gap_frames(scene, frames, closed, move)
+    return None if pair is None else pair[1] - pair[0]
+
+
+def first_side_dependent_action(task, scene, frames: dict) -> int | None:
+    """The frame of a memory-task demo's first action that depends on its mode: the carry back for an
+    arm task (`side_gap_frames`), the departure from neutral for a pushing one (`memory_gap_frames`)."""
+    if task.robot == ARM:
+        pair = side_gap_frames(scene, frames)
+        return None if pair is None else pair[1]
+    return memory_gap_frames(*scene.robot_and_command(frames))[1]
 
 
 def episode_analytics(task, scene, frames: dict) -> dict:

@@ -1,5 +1,7 @@
 """`lcdp dataset export-lerobot SRC DST` and `lcdp dataset import-lerobot SRC DST`: lcdp datasets to and
-from LeRobot's dataset format v3.0 (datagen/formats/lerobot.py). Each ends with one JSON line."""
+from LeRobot's dataset format v3.0 (datagen/formats/lerobot.py); `lcdp dataset side-cue DATA`: does a
+memory task's demo show its mode where a short policy must act on it (datagen/side_cue.py). Each
+ends with one JSON line."""
 
 from __future__ import annotations
 
@@ -9,8 +11,9 @@ import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = "Convert datasets between lcdp's zarr layout and LeRobot's dataset format v3.0."
-    sub = parser.add_subparsers(dest="action", required=True, title="conversions")
+    parser.description = ("Convert datasets between lcdp's zarr layout and LeRobot's dataset format v3.0, and check "
+                          "a memory task's demos for a cue of their mode.")
+    sub = parser.add_subparsers(dest="action", required=True, title="commands")
     export = sub.add_parser("export-lerobot", help="an lcdp dataset -> a LeRobot v3.0 dataset folder",
                             description="Write the lcdp dataset SRC as a LeRobot v3.0 dataset in the new folder DST: "
                             "parquet frames, meta/ (info, stats, tasks, episodes with lcdp's episode metadata) and "
@@ -31,6 +34,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     imp.add_argument("--task", default=None, help="the lcdp task of a dataset not exported by lcdp")
     imp.add_argument("--mode", default=None, help="the mode of every episode of a dataset not exported by lcdp")
     imp.add_argument("--quiet", action="store_true")
+    cue = sub.add_parser("side-cue", help="do a memory task's demos show their mode where a short policy must act?",
+                         description="For every demo of the memory-task dataset DATA, the K observation frames "
+                         "ending at its first mode-dependent action (the carry back; leaving neutral when pushing): "
+                         "the largest difference of their state and proprio means between the two modes (in pooled "
+                         "standard deviations, in the policy normaliser's units, none below --resolution), and the cross-validated accuracy of a logistic-regression classifier of the mode "
+                         "with its 95%% Wilson interval (chance: the interval contains 0.5).")
+    cue.add_argument("data", metavar="DATA", help="an lcdp dataset of a memory task (.zarr folder)")
+    cue.add_argument("--frames", type=int, default=8, help="K, the frames a T_o = K policy sees (default 8)")
+    cue.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
+    cue.add_argument("--seed", type=int, default=0, help="the folds' shuffle (default 0)")
+    cue.add_argument("--resolution", type=float, default=1e-3,
+                     help="the smallest standard deviation that counts, in the policy normaliser's units (a "
+                     "dimension's half-range is 1; default 0.001)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,9 +57,27 @@ def run(args: argparse.Namespace) -> int:
         if args.crf is not None and not 0 <= args.crf <= 51:
             raise ValueError(f"--crf must be within 0-51, got {args.crf}")
         result = export_lerobot(args.src, args.dst, video=not args.images, crf=args.crf, progress=not args.quiet)
+    elif args.action == "side-cue":
+        from lcdp.datagen.dataset import Dataset
+        from lcdp.datagen.side_cue import side_cue
+
+        result = side_cue(Dataset(args.data), args.frames, args.folds, args.seed, args.resolution)
+        _print_side_cue(result)
     else:
         from lcdp.datagen.formats.lerobot_import import import_lerobot
 
         result = import_lerobot(args.src, args.dst, task=args.task, mode=args.mode, progress=not args.quiet)
     print(json.dumps({**result, "seconds": round(time.time() - started, 2)}))
     return 0
+
+
+def _print_side_cue(r: dict) -> None:
+    d, c = r["largest_mean_difference"], r["classifier"]
+    acc = c["accuracy"]
+    lo, hi = acc["ci95"]
+    demos = ", ".join(f"{n} {m}" for m, n in r["demos"].items())
+    print(f"{r['task']}: {demos} demos; the {r['frames']} frames ending at the first mode-dependent action")
+    print(f"  largest difference of the modes' means: {d['max']:.2f} pooled standard deviations "
+          f"({d['feature']}, frame {d['frame']}; permutation p = {d['permutation_p']:.3f})")
+    print(f"  logistic regression, {c['folds']}-fold: {acc['k']}/{acc['n']} = {acc['rate']:.3f} [{lo:.3f}, {hi:.3f}]"
+          f" -> {'at chance' if c['at_chance'] else 'THE MODE IS VISIBLE'}")
