@@ -19,7 +19,9 @@ robot at rest, which settles to within micrometres from the direction it came fr
 a perfect cue that no policy can resolve.
 
 A leak here is a flaw of the task, not of a policy: no amount of context is then needed to act on
-the mode. `lcdp dataset side-cue DATA` runs this on a dataset.
+the mode. The window is the most a T_o = K policy can see then: it replans every `n_action_steps`
+frames, so the action at that frame may come from a window up to 7 frames older. `lcdp dataset
+side-cue DATA` runs this on a dataset.
 """
 
 from __future__ import annotations
@@ -29,23 +31,26 @@ import numpy as np
 FEATURES = ("state", "proprio")
 
 
-def normalised(ds, key: str, values: np.ndarray, min_half: float = 0.05) -> np.ndarray:
-    """`values` of `ds`'s array `key` as a policy normalises them, fitted to the whole dataset."""
+def normalised(ds, key: str, values: np.ndarray) -> np.ndarray:
+    """`values` of `ds`'s array `key` as a policy with the default normaliser floor would see them, the
+    normaliser fitted to the whole dataset (the probe describes the demos, not a training split)."""
     import torch
 
+    from lcdp.policy.config import PolicyConfig
+    from lcdp.policy.data import lowdim_stats
     from lcdp.policy.policy import Normalizer
 
-    arr = np.asarray(ds.array(key)[:], dtype=np.float32)
-    norm = Normalizer({key: arr.shape[1]}, min_half)
-    norm.fit({key: (arr.min(axis=0), arr.max(axis=0))})
+    norm = Normalizer({key: ds.array(key).shape[1]}, PolicyConfig().norm_min_half)
+    norm.fit(lowdim_stats(ds, list(range(ds.n_episodes)), [key]))
     with torch.no_grad():
         return norm.normalize(key, torch.as_tensor(values, dtype=torch.float32)).double().numpy()
 
 
-def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
-    """(X: n x frames x D, normalised, mode labels 0/1, the feature names, the two modes) of the demos of
-    `ds` whose first mode-dependent action is found; the window ends at that action's frame (clamped
-    at the episode's first frame)."""
+def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], list[str], list[int]]:
+    """(X: n x frames x D, normalised, mode labels 0/1, the feature names, the two modes, the episodes
+    skipped) for the demos of `ds` whose first mode-dependent action is found (the others, such as a
+    teleop demo that never rests at neutral, are skipped); the window ends at that action's frame
+    (clamped at the episode's first frame)."""
     from lcdp.datagen.analytics import first_side_dependent_action
     from lcdp.envs import get_task
 
@@ -64,11 +69,15 @@ def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], lis
     layout = ds.attrs.get("layout") or {}
     names = [f"{k}.{n}" for k in FEATURES
              for n in (layout.get(k) or [str(i) for i in range(ds.array(k).shape[1])])]
-    windows, labels = [], []
+    windows, labels, skipped = [], [], []
     for i, mode in enumerate(ds.modes()):
         episode = ds.episode(i, (*FEATURES, "action"))
-        t_dep = first_side_dependent_action(task, scene, episode)
+        try:
+            t_dep = first_side_dependent_action(task, scene, episode)
+        except ValueError:  # no rest at neutral, or no departure from it
+            t_dep = None
         if t_dep is None:
+            skipped.append(i)
             continue
         rows = np.clip(np.arange(t_dep - frames + 1, t_dep + 1), 0, None)
         windows.append(np.concatenate([episode[k][rows] for k in FEATURES], axis=1))
@@ -80,7 +89,7 @@ def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], lis
     parts = np.split(x, np.cumsum(widths)[:-1], axis=2)
     x = np.concatenate([normalised(ds, k, p.reshape(-1, p.shape[2])).reshape(p.shape)
                         for k, p in zip(FEATURES, parts)], axis=2)
-    return x, np.asarray(labels), names, modes
+    return x, np.asarray(labels), names, modes, skipped
 
 
 def largest_mean_difference(x: np.ndarray, y: np.ndarray, names: list[str], resolution: float = 1e-3,
@@ -149,13 +158,14 @@ def side_cue(ds, frames: int = 8, folds: int = 5, seed: int = 0, resolution: flo
         raise ValueError(f"--resolution must be > 0, got {resolution}")
     from lcdp.eval.metrics import rate
 
-    x, y, names, modes = cue_windows(ds, frames)
+    x, y, names, modes, skipped = cue_windows(ds, frames)
     counts = {m: int((y == i).sum()) for i, m in enumerate(modes)}
     if min(counts.values()) < max(2, folds):
         raise ValueError(f"the probe needs at least {max(2, folds)} demos of each mode; {ds.path} has {counts}")
     correct, n = cross_validated_accuracy(x, y, folds, seed, resolution)
     accuracy = rate(correct, n)
-    return {"dataset": str(ds.path), "task": ds.task, "frames": frames, "demos": counts, "resolution": resolution,
+    return {"dataset": str(ds.path), "task": ds.task, "frames": frames, "demos": counts, "skipped": skipped,
+            "resolution": resolution,
             "largest_mean_difference": largest_mean_difference(x, y, names, resolution),
             "classifier": {"folds": folds, "accuracy": accuracy,
                            "at_chance": accuracy["ci95"][0] <= 0.5}}

@@ -142,7 +142,9 @@ class DiffusionPolicy(nn.Module):
     def param_counts(self) -> dict[str, int]:
         enc = sum(p.numel() for p in self.encoder.parameters()) if self.encoder is not None else 0
         den = sum(p.numel() for p in self.denoiser.parameters())
-        return {"encoder_params": enc, "denoiser_params": den, "total_params": enc + den}
+        head = sum(p.numel() for p in self.state_head.parameters()) if self.state_head is not None else 0
+        counts = {"encoder_params": enc, "denoiser_params": den, "total_params": enc + den + head}
+        return {**counts, "state_head_params": head} if head else counts
 
     def action_start(self, m: int | None = None) -> int:
         """Index in the predicted chunk of the action for the newest observed frame."""

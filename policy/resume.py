@@ -20,7 +20,7 @@ from pathlib import Path
 
 from .. import durable
 from .checkpoint import CONFIG, CheckpointError
-from .config import ConfigError, PolicyConfig, RunConfig
+from .config import ConfigError, PolicyConfig, RunConfig, policy_config_from_dict
 
 RUN_FILES = ("config.yaml", "config.json", "metrics.csv", "checkpoints")
 TASK_KEYS = ("task", "dims", "cameras", "image_shape")
@@ -86,8 +86,12 @@ def check_resume(state_dir: Path, cfg: RunConfig, task: dict, out: Path) -> None
         written = json.loads(run_json.read_text()).get("policy", {}) if run_json.is_file() else {}
     except (json.JSONDecodeError, UnicodeDecodeError):
         written = {}
+    try:  # a field newer than the run compares as what the run had: the value its checkpoint loads with
+        stored = _jsonable(dataclasses.asdict(policy_config_from_dict(stored, str(state_dir))))
+    except (ConfigError, TypeError):
+        pass  # a field this lcdp does not know is compared as stored, and named below
     changed = []
-    for key in sorted(stored):  # a field newer than the run is not compared
+    for key in sorted(stored):
         if asked.get(key) != stored.get(key):
             source = f"{run_json} has {key}: {written[key]!r}" if key in written and written[key] != stored.get(key) \
                 else f"{_flag(key)} {asked.get(key)!r}"
@@ -109,16 +113,20 @@ def trim_metrics(path: Path, step: int, fields: list[str] | None = None) -> None
         return
     text = path.read_text()
     rows = list(csv.reader(io.StringIO(text)))
-    if not rows:
+    if not rows:  # empty: the resumed run's rows get their header
+        if fields is not None:
+            durable.write_text(path, ",".join(fields) + "\r\n")
         return
     if not text.endswith("\n"):
         rows.pop()  # a row cut off by a kill
     kept = rows[:1] + [r for r in rows[1:] if len(r) == len(rows[0]) and _step_of(r) is not None
                        and _step_of(r) <= step]
-    if fields is not None and kept[0] != list(fields):
+    if fields is not None and kept and kept[0] != list(fields):
         header = kept[0]
         kept = [list(fields)] + [[dict(zip(header, r)).get(f, "") for f in fields] for r in kept[1:]]
         rows = []  # rewrite
+    if not kept:  # only a header, cut off by a kill
+        kept = [list(fields)] if fields is not None else []
     if len(kept) != len(rows) or not text.endswith("\n"):
         buf = io.StringIO()
         csv.writer(buf, lineterminator="\r\n").writerows(kept)

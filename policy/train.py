@@ -14,7 +14,8 @@ from `--data` when given, else from the task registry, `lcdp.envs.get_task(TASK)
 
 State policies (`--obs state`) condition on [state, proprio] per frame. An image policy with
 `--state-aux W` also learns to predict each frame's state from its camera features (loss weight W;
-the validation reports that head's error as `state_mse`; `val_loss` stays the diffusion loss alone).
+the validation reports that head's error as `state_mse`; `val_loss` stays the diffusion loss alone,
+while the training rows' `loss` is the objective optimised: diffusion + W x state).
 With `--freeze-encoder`, images are center-cropped (no random crop), so embeddings can be cached: the
 cache lives beside the dataset (DATASET.lcdp-emb/<encoder hash>.safetensors) and training reads it
 instead of images (`--no-embedding-cache` computes the same frozen embeddings on the fly).

@@ -73,3 +73,29 @@ def test_resumed_metrics_of_an_older_run_keep_every_value_under_its_column(tmp_p
     assert [r["step"] for r in rows] == ["10", "10", "20"]  # the row past the resumed step is dropped
     assert rows[0]["samples_per_s"] == "90.0" and rows[1]["action_mse"] == "0.29" and rows[1]["state_mse"] == ""
     assert rows[2]["state_mse"] == "0.01" and rows[2]["loss"] == "0.35"
+
+
+def test_a_metrics_file_a_kill_left_empty_or_with_half_a_header_gets_the_whole_header(tmp_path):
+    from lcdp.policy.resume import trim_metrics
+    from lcdp.policy.train import MetricsLog
+
+    for text in ("", "step,loss,l"):
+        path = tmp_path / "metrics.csv"
+        path.write_text(text)
+        trim_metrics(path, 0, MetricsLog.FIELDS)
+        assert path.read_text().splitlines() == [",".join(MetricsLog.FIELDS)]
+
+
+def test_resuming_a_run_from_before_a_field_existed_compares_it_as_the_run_had_it(dataset, tmp_path):
+    """A run whose stored config predates `state_aux` was trained without the head: resuming it with
+    the head is refused by name, not by a missing tensor."""
+    out = tmp_path / "run"
+    train_from_argv(_args(dataset, out, "--stop-after", "4"))
+    latest = out / "checkpoints" / "latest"
+    for path in (latest / "config.json", out / "config.json"):
+        meta = json.loads(path.read_text())
+        meta["policy"].pop("state_aux")
+        path.write_text(json.dumps(meta))
+    with pytest.raises(ConfigError, match="state-aux 1.0 \\(trained with 0.0\\)"):
+        train_from_argv(_args(dataset, out, "--resume", "--obs", "image", "--state-aux", "1"))
+    train_from_argv(_args(dataset, out, "--resume"))  # as trained: resumes

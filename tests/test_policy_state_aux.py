@@ -49,6 +49,7 @@ def test_the_objective_adds_the_weighted_state_loss_whose_gradient_reaches_only_
     assert policy.state_head.weight.grad.abs().sum() > 0
     for cam in policy.encoder.nets.values():
         assert cam.trunk.stem[0].weight.grad.abs().sum() > 0
+    assert policy.param_counts()["total_params"] == sum(p.numel() for p in policy.parameters())
     assert "state" not in _policy(dataset).losses(batch, noise, t)
     assert _policy(dataset).state_head is None
 
@@ -105,8 +106,10 @@ def test_an_encoder_trained_with_the_head_is_frozen_into_a_policy_without_it(dat
     assert "state_mse" not in frozen
     a, b = load_policy(ckpt), load_policy(tmp_path / "frozen" / "checkpoints" / "latest")
     assert b.state_head is None
-    for (name, p), (_, q) in zip(a.encoder.state_dict().items(), b.encoder.state_dict().items()):
-        torch.testing.assert_close(p, q, msg=name)
+    mine, theirs = a.encoder.state_dict(), b.encoder.state_dict()
+    assert mine.keys() == theirs.keys()
+    for name in mine:
+        torch.testing.assert_close(mine[name], theirs[name], msg=name)
 
 
 def _crop_config(tmp_path):

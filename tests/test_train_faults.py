@@ -16,7 +16,7 @@ from safetensors.torch import load_file
 
 from lcdp.policy.config import ConfigError
 from lcdp.policy.synthetic import make_dataset
-from lcdp.policy.train import train_from_argv
+from lcdp.policy.train import MetricsLog, train_from_argv
 
 torch.set_num_threads(1)
 TIMING = {"samples_per_s", "elapsed_s"}
@@ -181,8 +181,12 @@ def test_metrics_rows_past_the_resumed_step_are_not_repeated(dataset, tmp_path):
     metrics = out / "metrics.csv"
     rows = metrics.read_text().splitlines()
     # what a kill leaves when it comes after the metrics of step 2 but before its checkpoint
+    def row(**values):
+        return ",".join(str(values.get(k, "")) for k in MetricsLog.FIELDS)
+
     with open(metrics, "a") as f:
-        f.write("2,1.0,0.001,2,,,1.0,1.0\r\n2,,,,0.9,0.5,,1.0\r\n2,1.0")
+        f.write(row(step=2, loss=1.0, lr=0.001, m=2, samples_per_s=1.0, elapsed_s=1.0) + "\r\n"
+                + row(step=2, val_loss=0.9, action_mse=0.5, elapsed_s=1.0) + "\r\n2,1.0")
     train_from_argv(_args(dataset, out, "--resume"))
     steps = [line.split(",")[0] for line in metrics.read_text().splitlines()[1:]]
     assert steps == sorted(steps) and steps.count("2") == 2, steps  # step 2: one train and one val row

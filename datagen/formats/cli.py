@@ -38,15 +38,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          description="For every demo of the memory-task dataset DATA, the K observation frames "
                          "ending at its first mode-dependent action (the carry back; leaving neutral when pushing): "
                          "the largest difference of their state and proprio means between the two modes (in pooled "
-                         "standard deviations, in the policy normaliser's units, none below --resolution), and the cross-validated accuracy of a logistic-regression classifier of the mode "
-                         "with its 95%% Wilson interval (chance: the interval contains 0.5).")
+                         "standard deviations, in the policy normaliser's units, none below --resolution), and the "
+                         "cross-validated accuracy of a logistic-regression classifier of the mode with its 95% "
+                         "Wilson interval (at chance: the interval's lower end is at most 0.5).")
     cue.add_argument("data", metavar="DATA", help="an lcdp dataset of a memory task (.zarr folder)")
     cue.add_argument("--frames", type=int, default=8, help="K, the frames a T_o = K policy sees (default 8)")
     cue.add_argument("--folds", type=int, default=5, help="cross-validation folds (default 5)")
     cue.add_argument("--seed", type=int, default=0, help="the folds' shuffle (default 0)")
     cue.add_argument("--resolution", type=float, default=1e-3,
-                     help="the smallest standard deviation that counts, in the policy normaliser's units (a "
-                     "dimension's half-range is 1; default 0.001)")
+                     help="the smallest standard deviation that counts, in the policy normaliser's units "
+                     "(default 0.001: a thousandth of a dimension's half-range over the dataset)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,7 +77,8 @@ def _print_side_cue(r: dict) -> None:
     acc = c["accuracy"]
     lo, hi = acc["ci95"]
     demos = ", ".join(f"{n} {m}" for m, n in r["demos"].items())
-    print(f"{r['task']}: {demos} demos; the {r['frames']} frames ending at the first mode-dependent action")
+    skipped = f" ({len(r['skipped'])} skipped: no mode-dependent action found)" if r["skipped"] else ""
+    print(f"{r['task']}: {demos} demos{skipped}; the {r['frames']} frames ending at the first mode-dependent action")
     print(f"  largest difference of the modes' means: {d['max']:.2f} pooled standard deviations "
           f"({d['feature']}, frame {d['frame']}; permutation p = {d['permutation_p']:.3f})")
     print(f"  logistic regression, {c['folds']}-fold: {acc['k']}/{acc['n']} = {acc['rate']:.3f} [{lo:.3f}, {hi:.3f}]"
