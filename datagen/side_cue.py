@@ -31,9 +31,10 @@ import numpy as np
 FEATURES = ("state", "proprio")
 
 
-def normalised(ds, key: str, values: np.ndarray) -> np.ndarray:
-    """`values` of `ds`'s array `key` as a policy with the default normaliser floor would see them, the
-    normaliser fitted to the whole dataset (the probe describes the demos, not a training split)."""
+def normaliser(ds, key: str):
+    """A function giving values of `ds`'s array `key` as a policy with the default normaliser floor sees
+    them, the normaliser fitted to the whole dataset (the probe describes the demos, not a training
+    split)."""
     import torch
 
     from lcdp.policy.config import PolicyConfig
@@ -42,8 +43,12 @@ def normalised(ds, key: str, values: np.ndarray) -> np.ndarray:
 
     norm = Normalizer({key: ds.array(key).shape[1]}, PolicyConfig().norm_min_half)
     norm.fit(lowdim_stats(ds, list(range(ds.n_episodes)), [key]))
-    with torch.no_grad():
-        return norm.normalize(key, torch.as_tensor(values, dtype=torch.float32)).double().numpy()
+
+    def apply(values: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return norm.normalize(key, torch.as_tensor(values, dtype=torch.float32)).double().numpy()
+
+    return apply
 
 
 def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], list[str], list[int]]:
@@ -69,6 +74,7 @@ def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], lis
     layout = ds.attrs.get("layout") or {}
     names = [f"{k}.{n}" for k in FEATURES
              for n in (layout.get(k) or [str(i) for i in range(ds.array(k).shape[1])])]
+    normalise = {k: normaliser(ds, k) for k in FEATURES}
     windows, labels, skipped = [], [], []
     for i, mode in enumerate(ds.modes()):
         episode = ds.episode(i, (*FEATURES, "action"))
@@ -80,16 +86,11 @@ def cue_windows(ds, frames: int) -> tuple[np.ndarray, np.ndarray, list[str], lis
             skipped.append(i)
             continue
         rows = np.clip(np.arange(t_dep - frames + 1, t_dep + 1), 0, None)
-        windows.append(np.concatenate([episode[k][rows] for k in FEATURES], axis=1))
+        windows.append(np.concatenate([normalise[k](episode[k][rows]) for k in FEATURES], axis=1))
         labels.append(modes.index(mode))
     if not windows:
         raise ValueError(f"no demo of {ds.path} has a mode-dependent action the probe can find")
-    x = np.stack(windows)
-    widths = [ds.array(k).shape[1] for k in FEATURES]
-    parts = np.split(x, np.cumsum(widths)[:-1], axis=2)
-    x = np.concatenate([normalised(ds, k, p.reshape(-1, p.shape[2])).reshape(p.shape)
-                        for k, p in zip(FEATURES, parts)], axis=2)
-    return x, np.asarray(labels), names, modes, skipped
+    return np.stack(windows), np.asarray(labels), names, modes, skipped
 
 
 def largest_mean_difference(x: np.ndarray, y: np.ndarray, names: list[str], resolution: float = 1e-3,
