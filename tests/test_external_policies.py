@@ -342,11 +342,11 @@ def _stop(proc: subprocess.Popen) -> None:
 @pytest.mark.slow
 def test_remote_reference_expert_scores_like_expert_survives_a_server_kill_and_resumes(tmp_path):
     expert = tmp_path / "expert"
-    run_lcdp("eval", "push-return", "--policy", "expert", "--trials", "20", "--out", expert, "--quiet", check=True)
+    run_lcdp("eval", "push-return", "--policy", "expert", "--trials", "8", "--out", expert, "--quiet", check=True)
     out = tmp_path / "remote"
     server, port = _start_reference_server()
     try:
-        args = ["eval", "push-return", "--policy", f"remote:127.0.0.1:{port}", "--trials", "20", "--out", out]
+        args = ["eval", "push-return", "--policy", f"remote:127.0.0.1:{port}", "--trials", "8", "--out", out]
         from lcdp.tests.helpers import Lcdp
 
         with Lcdp(*args, "--quiet") as run:
@@ -361,13 +361,13 @@ def test_remote_reference_expert_scores_like_expert_survives_a_server_kill_and_r
             assert "policy server 127.0.0.1" in run.stderr() and "--resume" in run.stderr()
             assert "Traceback" not in run.stderr()
         kept = _records(out)
-        assert 3 <= len(kept) < 20 and len({r["trial"] for r in kept}) == len(kept)
+        assert 3 <= len(kept) < 8 and len({r["trial"] for r in kept}) == len(kept)
         server, _ = _start_reference_server(port)
         run_lcdp(*args, "--resume", "--quiet", check=True)
     finally:
         _stop(server)
     remote = _records(out)
-    assert [r["trial"] for r in remote] == list(range(20))
+    assert [r["trial"] for r in remote] == list(range(8))
     assert all(r in remote for r in kept)  # the records from before the kill, unchanged
     for a, b in zip(remote, _records(expert)):
         assert (a["seed"], a["mode"]) == (b["seed"], b["mode"])

@@ -172,7 +172,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"quickstart: memory gap G = {gap} frames (the last frame that shows the side -> the first action "
               f"that depends on it); the longest context, T_o = {longest}, "
               f"{'covers it' if longest > gap else 'does NOT cover it'}", flush=True)
-    minutes = f"; about {quickstart.expected_minutes:g} minutes on two cores" if quickstart.expected_minutes else ""
+    seeds = max(len(group.grid.seeds) for group in sweep.all_groups())  # the estimate is for one seed
+    minutes = (f"; about {quickstart.expected_minutes * seeds:g} minutes on two cores" if quickstart.expected_minutes
+               else "")
     evaluated = [c for c in cells(sweep) if c.evaluate]
     print(f"quickstart: {len(evaluated)} policies evaluated (T_o = {', '.join(map(str, contexts))}), trained as "
           f"{stages(sweep)}{minutes}", flush=True)
