@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from lcdp.datagen.dataset import IMAGE_KEYS, LOWDIM_KEYS
-from lcdp.envs.monitor import COVERAGE_KEYS
+from lcdp.envs.monitor import EpisodeOutcome
 
 
 @dataclass
@@ -21,7 +21,7 @@ class Episode:
     initial_condition: dict
     mode: str
     seed: int
-    outcome: dict  # task monitor outcome plus failure reason and duration
+    outcome: dict  # `episode_record`: the stored outcome, clipped actions and duration
     info: dict = field(default_factory=dict)
 
     @property
@@ -58,11 +58,8 @@ class FrameRecorder:
 
 def episode_record(info: dict) -> dict:
     """The outcome kept with a recorded episode, from an `Env` step's info (the monitor's one outcome)."""
-    record = {k: info[k] for k in ("task_success", "manipulation_completion", "events", "failure_reason",
-                                   "clipped_actions")}
-    record.update({key: info[key] for key in COVERAGE_KEYS if key in info})
-    record["duration"] = info["t"]
-    return record
+    outcome = EpisodeOutcome.from_record(info)
+    return {**outcome.to_record(clipped_actions=info["clipped_actions"]), "duration": info["t"]}
 
 
 @dataclass(frozen=True)

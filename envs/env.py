@@ -99,10 +99,12 @@ class Env:
         return obs
 
     def _info(self) -> dict:
+        outcome = episode_outcome(self.monitor, self.time, self.spec.time_limit)
         return {
             "t": self.time,
             "step": self._step,
             "mode": self.initial_condition.mode,
             "clipped_actions": self._clipped,
-            **episode_outcome(self.monitor, self.time, self.spec.time_limit),
+            **outcome.to_record(),
+            "done": outcome.done,
         }

@@ -10,8 +10,9 @@ Memory tasks (push-and-return, grasp-and-return):
   location (the paper's definition: the memory requirement relaxed).
 An episode is over once the object is returned somewhere after the center, or leaves the table.
 
-`episode_outcome` turns a monitor, the time and the time limit into the one outcome record every
-loop that steps a scene reports (Env, the eval runner, sim-robot, teleop).
+`episode_outcome` turns a monitor, the time and the time limit into the one `EpisodeOutcome` every
+loop that steps a scene reports (Env, the eval runner, sim-robot, teleop); its `to_record()` is
+what trials.jsonl and datasets store.
 """
 
 from __future__ import annotations
@@ -168,31 +169,74 @@ class CoverageMonitor:
         }
 
 
-COVERAGE_KEYS = ("coverage", "max_coverage")  # what a coverage task's outcome adds, kept in every record
-
 FAILURE_REASONS = ("timeout", "wrong_side", "skipped_neutral", "dropped", "invalid_action", "simulator_error")
 
 
-def episode_outcome(monitor, t: float, time_limit: float, aborted: str | None = None) -> dict:
-    """The outcome of an episode at time `t`: the monitor's metrics and events, whether it is over,
-    and why it failed (None while it may still succeed, or once it has).
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    """How an episode went, as every loop that steps a scene reports it: the monitor's verdict and
+    events, why it failed (None while it may still succeed, or once it has), whether it is over, and
+    a coverage task's goal coverage (push-T: final and largest; None for other tasks).
+
+    `to_record()` is what trials.jsonl and a dataset's episode info store; `from_record` reads it back
+    (from those files, old ones included, or from an `Env` step's info)."""
+
+    task_success: bool
+    manipulation_completion: bool
+    events: tuple[dict, ...]
+    failure_reason: str | None
+    done: bool = True
+    coverage: float | None = None
+    max_coverage: float | None = None
+
+    def to_record(self, **loop_figures) -> dict:
+        """The stored keys, in the order records have always had them; `loop_figures` (what the loop
+        adds, e.g. a dataset's `clipped_actions`) come before the coverage, where datasets keep them."""
+        record = {
+            "task_success": self.task_success,
+            "manipulation_completion": self.manipulation_completion,
+            "events": [dict(e) for e in self.events],
+            "failure_reason": self.failure_reason,
+            **loop_figures,
+        }
+        if self.coverage is not None:
+            record.update(coverage=self.coverage, max_coverage=self.max_coverage)
+        return record
+
+    @classmethod
+    def from_record(cls, record: dict) -> "EpisodeOutcome":
+        """The outcome a record (or an `Env` step's info) holds; a stored record is of an episode that is over."""
+        return cls(
+            task_success=bool(record["task_success"]),
+            manipulation_completion=bool(record["manipulation_completion"]),
+            events=tuple(dict(e) for e in record.get("events") or ()),
+            failure_reason=record.get("failure_reason"),
+            done=bool(record.get("done", True)),
+            coverage=record.get("coverage"),
+            max_coverage=record.get("max_coverage"),
+        )
+
+
+def episode_outcome(monitor, t: float, time_limit: float, aborted: str | None = None) -> EpisodeOutcome:
+    """The outcome of an episode at time `t`.
 
     `aborted` names a reason the loop itself ended the episode (`invalid_action`, `simulator_error`):
     an aborted episode is over and counts as failed, whatever the monitor saw. An episode that reaches
     `time_limit` without succeeding fails with `timeout` unless the monitor already knows why.
     """
-    out = monitor.outcome()
-    timed_out = t >= time_limit - 1e-9
+    seen = monitor.outcome()
+    metrics = {"coverage": seen.get("coverage"), "max_coverage": seen.get("max_coverage")}
+    events = tuple(seen["events"])
     if aborted is not None:
         if aborted not in FAILURE_REASONS:
             raise ValueError(f"unknown failure reason {aborted!r}")
-        out.update(task_success=False, manipulation_completion=False, done=True, failure_reason=aborted)
-        return out
+        return EpisodeOutcome(False, False, events, aborted, done=True, **metrics)
+    timed_out = t >= time_limit - 1e-9
     reason = monitor.failure_reason
-    if reason is None and timed_out and not out["task_success"]:
+    if reason is None and timed_out and not seen["task_success"]:
         reason = "timeout"
-    out.update(done=bool(monitor.done or timed_out), failure_reason=reason)
-    return out
+    return EpisodeOutcome(bool(seen["task_success"]), bool(seen["manipulation_completion"]), events, reason,
+                          done=bool(monitor.done or timed_out), **metrics)
 
 
 def yaw_of(rotation: np.ndarray) -> float:

@@ -124,33 +124,46 @@ def _filter(watch=None, clock=None):
     return f, lines
 
 
-def _step(f, ctx, q_des, w_des):
-    f.get_input_port(0).FixValue(ctx, np.asarray(q_des, float))
-    f.get_input_port(1).FixValue(ctx, [w_des])
-    f._update(ctx, ctx.get_mutable_state())  # the periodic event's handler, in place
-    return (np.array(f.GetOutputPort("iiwa_position_command").Eval(ctx)),
-            float(f.GetOutputPort("wsg_position_command").Eval(ctx)[0]))
+class _Loop:
+    """The filter advanced by a Simulator, as the deploy diagram runs it: each `step` fixes the desired
+    command and advances one period, so the periodic update runs once (the one at the period's start)."""
+
+    def __init__(self, f):
+        from pydrake.systems.analysis import Simulator
+
+        self.f, self.simulator = f, Simulator(f)
+        self.context = self.simulator.get_mutable_context()
+        self.ticks = 0
+
+    def step(self, q_des, w_des):
+        self.f.get_input_port(0).FixValue(self.context, np.asarray(q_des, float))
+        self.f.get_input_port(1).FixValue(self.context, [w_des])
+        self.ticks += 1
+        self.simulator.AdvanceTo(self.ticks * self.f.period)
+        return (np.array(self.f.GetOutputPort("iiwa_position_command").Eval(self.context)),
+                float(self.f.GetOutputPort("wsg_position_command").Eval(self.context)[0]))
 
 
 def test_safety_filter_limits_steps_joints_and_gripper():
     t = [0.0]
     f, lines = _filter(clock=lambda: t[0])
-    ctx = f.CreateDefaultContext()
+    loop = _Loop(f)
+    ctx = loop.context
     f.initialize(ctx, np.zeros(7), 0.05)
     t[0] = 0.005
-    q, w = _step(f, ctx, np.full(7, 0.5), 0.5)  # a 0.5 rad jump and an impossible opening
+    q, w = loop.step(np.full(7, 0.5), 0.5)  # a 0.5 rad jump and an impossible opening
     np.testing.assert_allclose(q, np.full(7, 2.0 * 0.005))  # v_max * wall dt
     assert w == pytest.approx(0.11)
     t[0] = 0.010 + 0.0001  # a burst after a stall is capped at two periods
-    q2, _ = _step(f, ctx, np.full(7, 0.5), -0.2)
+    q2, _ = loop.step(np.full(7, 0.5), -0.2)
     np.testing.assert_allclose(q2 - q, np.full(7, 2.0 * 0.0051))
     t[0] = 10.0  # a long stall does not allow a long jump
-    q3, w3 = _step(f, ctx, np.full(7, 0.5), -0.2)
+    q3, w3 = loop.step(np.full(7, 0.5), -0.2)
     np.testing.assert_allclose(q3 - q2, np.full(7, 2.0 * 0.01))
     assert w3 == 0.0
     for _ in range(400):  # beyond the joint limits: stops at the limit
         t[0] += 0.005
-        q, _ = _step(f, ctx, np.full(7, 5.0), 0.05)
+        q, _ = loop.step(np.full(7, 5.0), 0.05)
     np.testing.assert_allclose(q, np.ones(7))
     info = f.info(ctx)
     assert info["step_limited"] > 0 and info["joint_clamped"] > 0 and info["width_clamped"] == 3
@@ -165,14 +178,15 @@ def test_safety_filter_stops_commanding_on_lost_status_and_on_nan():
     watch = _Watch()
     t = [0.0]
     f, lines = _filter(watch, clock=lambda: t[0])
-    ctx = f.CreateDefaultContext()
+    loop = _Loop(f)
+    ctx = loop.context
     f.initialize(ctx, np.zeros(7), 0.05)
     assert _commanding(f, ctx)
     t[0] = 0.005
-    q_sent, w_sent = _step(f, ctx, np.full(7, 0.5), 0.07)
+    q_sent, w_sent = loop.step(np.full(7, 0.5), 0.07)
     watch.ages["IIWA_STATUS"] = 0.6
     t[0] = 0.010
-    q, w = _step(f, ctx, np.full(7, 0.9), 0.1)
+    q, w = loop.step(np.full(7, 0.9), 0.1)
     assert f.holding(ctx) and not _commanding(f, ctx)  # nothing more is published
     np.testing.assert_allclose(q, q_sent)  # (the last command, which the drivers hold, unsent again)
     assert w == pytest.approx(w_sent)
@@ -180,7 +194,7 @@ def test_safety_filter_stops_commanding_on_lost_status_and_on_nan():
     assert "stopped commanding" in lines[0]
     watch.ages["IIWA_STATUS"] = 0.0  # latched: a returning status does not resume anything
     t[0] = 0.015
-    q, _ = _step(f, ctx, np.full(7, 0.9), 0.1)
+    q, _ = loop.step(np.full(7, 0.9), 0.1)
     np.testing.assert_allclose(q, q_sent)
     assert not _commanding(f, ctx) and len(lines) == 1
 
@@ -188,25 +202,27 @@ def test_safety_filter_stops_commanding_on_lost_status_and_on_nan():
     watch = _Watch()
     t = [0.0]
     f, lines = _filter(watch, clock=lambda: t[0])
-    ctx = f.CreateDefaultContext()
+    loop = _Loop(f)
+    ctx = loop.context
     f.initialize(ctx, np.zeros(7), 0.05)
     watch.ages["IIWA_STATUS"] = 0.8
     t[0] = 0.8
-    _step(f, ctx, np.zeros(7), 0.05)
+    loop.step(np.zeros(7), 0.05)
     assert not f.holding(ctx) and not lines
     watch.ages["IIWA_STATUS"] = 0.001  # the pump after the stall found fresh status
     t[0] = 0.801
-    _step(f, ctx, np.zeros(7), 0.05)
+    loop.step(np.zeros(7), 0.05)
     assert not f.holding(ctx)
     watch.ages["IIWA_STATUS"] = 0.8  # ...or found none: now it holds
     t[0] = 0.802
-    _step(f, ctx, np.zeros(7), 0.05)
+    loop.step(np.zeros(7), 0.05)
     assert f.holding(ctx) and len(lines) == 1
 
     f, lines = _filter(_Watch(), clock=lambda: 0.0)
-    ctx = f.CreateDefaultContext()
+    loop = _Loop(f)
+    ctx = loop.context
     f.initialize(ctx, np.full(7, 0.1), 0.05)
-    q, _ = _step(f, ctx, np.full(7, np.nan), 0.05)
+    q, _ = loop.step(np.full(7, np.nan), 0.05)
     np.testing.assert_allclose(q, np.full(7, 0.1))
     assert f.holding(ctx) and not _commanding(f, ctx) and "non-finite" in lines[0]
 
