@@ -127,78 +127,115 @@ def generate(task, n: int, out: str | Path, *, seed: int = 0, workers: int = 1, 
 def _fill(task_def, writer: DatasetWriter, out, n: int, modes: list[str], seed: int, workers: int, images: bool,
           noise: ExecutionNoise | None, progress: bool) -> dict:
     """`generate`'s work once the dataset's lock is held."""
-    task = task_def.name
-    wanted = {m: n // len(modes) + (1 if i < n % len(modes) else 0) for i, m in enumerate(modes)}
     existing = Dataset(out)
     have = Counter(existing.modes())
+    wanted = {m: n // len(modes) + (1 if i < n % len(modes) else 0) for i, m in enumerate(modes)}
     need = {m: max(0, wanted[m] - have[m]) for m in modes}
-    next_seed = max(seed, int(existing.seeds().max()) + 1 if existing.n_episodes else seed)
-
+    first_seed = max(seed, int(existing.seeds().max()) + 1 if existing.n_episodes else seed)
     started = time.time()
-    attempts: Counter = Counter()
-    successes: Counter = Counter()
-    failures: list[dict] = []
-    gaps: list[int] = []
-    side_gaps: list[int] = []
-    contact_offsets: list[float] = []
-    clipped: list[int] = []  # per kept demo: actions clipped, projected or clamped by diff IK (Env info)
-    total = sum(need.values())
-    bar = tqdm(total=total, desc=f"datagen {task}", unit="demo", disable=not progress)
+    tally = _Tally()
+    bar = tqdm(total=sum(need.values()), desc=f"datagen {task_def.name}", unit="demo", disable=not progress)
     ctx = mp.get_context("spawn")  # a worker forked after rendering can hang
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(task_def, images, noise)) as pool:
-        in_flight: dict[int, object] = {}
-        planned = Counter()  # successes still possible from seeds in flight, per mode
-
-        def submit_more() -> None:
-            nonlocal next_seed
-            while len(in_flight) < 2 * workers and any(need[m] - planned[m] > 0 for m in modes):
-                mode = modes[(next_seed - seed) % len(modes)]
-                if need[mode] - planned[mode] > 0:
-                    in_flight[next_seed] = pool.submit(run_expert_episode, next_seed, mode)
-                    planned[mode] += 1
-                next_seed += 1
-
-        submit_more()
+        schedule = _SeedSchedule(pool, modes, need, seed, first_seed, 2 * workers)
         try:
-            while in_flight:
-                first = min(in_flight)
-                try:
-                    episode: Episode = in_flight.pop(first).result()
-                except BrokenProcessPool:
-                    raise ValueError(f"a datagen worker process died (killed, or out of memory); the "
-                                     f"{writer.n_episodes} demos in {out} are kept: rerun the same command to "
-                                     "continue") from None
-                mode = episode.mode
-                planned[mode] -= 1
-                attempts[mode] += 1
-                if episode.task_success and need[mode] > 0:
-                    successes[mode] += 1
-                    need[mode] -= 1
-                    if "memory_gap" in episode.info:
-                        gaps.append(episode.info["memory_gap"])
-                    if "memory_gap_side" in episode.info:
-                        side_gaps.append(episode.info["memory_gap_side"])
-                    clipped.append(int(episode.outcome.get("clipped_actions", 0)))
-                    if "contact_offset" in episode.info:
-                        contact_offsets.append(1000.0 * episode.info["contact_offset"])  # m -> mm
-                    writer.add_episode(
-                        dataset_keys(episode), mode=mode, seed=episode.seed, source="scripted",
-                        task_success=True, manipulation_completion=episode.outcome["manipulation_completion"],
-                        info={"initial_condition": episode.initial_condition, **episode.outcome, **episode.info},
-                    )
-                    bar.update(1)
-                elif not episode.task_success:
-                    failures.append({"seed": episode.seed, "mode": mode, "reason": episode.outcome["failure_reason"]})
-                    bar.set_postfix(failed=len(failures))
-                submit_more()
+            _keep_successes(schedule, writer, out, need, tally, bar)
         except BaseException:
-            for future in in_flight.values():
-                future.cancel()
+            schedule.cancel()
             raise
         finally:
             bar.close()
+    return _summary(task_def.name, out, modes, tally, noise, started)
 
+
+class _SeedSchedule:
+    """Seeds handed to the pool in order, seed k in mode `modes[k % len(modes)]` (k from the start seed),
+    no more in flight per mode than that mode still needs (`need`, which the caller lowers as it keeps
+    demos); `finished()` yields the episodes in seed order."""
+
+    def __init__(self, pool, modes: list[str], need: dict[str, int], seed: int, first_seed: int, depth: int):
+        self.pool, self.modes, self.need, self.seed, self.depth = pool, modes, need, seed, depth
+        self.next_seed = first_seed
+        self.in_flight: dict[int, object] = {}
+        self.planned = Counter()  # successes still possible from seeds in flight, per mode
+
+    def _submit_more(self) -> None:
+        need, planned = self.need, self.planned
+        while len(self.in_flight) < self.depth and any(need[m] - planned[m] > 0 for m in self.modes):
+            mode = self.modes[(self.next_seed - self.seed) % len(self.modes)]
+            if need[mode] - planned[mode] > 0:
+                self.in_flight[self.next_seed] = self.pool.submit(run_expert_episode, self.next_seed, mode)
+                planned[mode] += 1
+            self.next_seed += 1
+
+    def finished(self):
+        self._submit_more()
+        while self.in_flight:
+            episode: Episode = self.in_flight.pop(min(self.in_flight)).result()
+            self.planned[episode.mode] -= 1
+            yield episode
+            self._submit_more()
+
+    def cancel(self) -> None:
+        for future in self.in_flight.values():
+            future.cancel()
+
+
+class _Tally:
+    """What the expert's episodes came to: attempts and kept demos per mode, failures, and the kept
+    demos' figures (memory gaps, contact offsets, clipped actions)."""
+
+    def __init__(self):
+        self.attempts: Counter = Counter()
+        self.successes: Counter = Counter()
+        self.failures: list[dict] = []
+        self.gaps: list[int] = []
+        self.side_gaps: list[int] = []
+        self.contact_offsets: list[float] = []
+        self.clipped: list[int] = []  # per kept demo: actions clipped, projected or clamped by diff IK (Env info)
+
+    def kept(self, episode: Episode) -> None:
+        self.successes[episode.mode] += 1
+        if "memory_gap" in episode.info:
+            self.gaps.append(episode.info["memory_gap"])
+        if "memory_gap_side" in episode.info:
+            self.side_gaps.append(episode.info["memory_gap_side"])
+        self.clipped.append(int(episode.outcome.get("clipped_actions", 0)))
+        if "contact_offset" in episode.info:
+            self.contact_offsets.append(1000.0 * episode.info["contact_offset"])  # m -> mm
+
+    def failed(self, episode: Episode) -> None:
+        self.failures.append({"seed": episode.seed, "mode": episode.mode, "reason": episode.outcome["failure_reason"]})
+
+
+def _keep_successes(schedule: _SeedSchedule, writer: DatasetWriter, out, need: dict[str, int], tally: _Tally,
+                    bar) -> None:
+    """Write each task success a mode still needs; count the rest."""
+    try:
+        for episode in schedule.finished():
+            mode = episode.mode
+            tally.attempts[mode] += 1
+            if episode.task_success and need[mode] > 0:
+                need[mode] -= 1
+                tally.kept(episode)
+                writer.add_episode(
+                    dataset_keys(episode), mode=mode, seed=episode.seed, source="scripted",
+                    task_success=True, manipulation_completion=episode.outcome["manipulation_completion"],
+                    info={"initial_condition": episode.initial_condition, **episode.outcome, **episode.info},
+                )
+                bar.update(1)
+            elif not episode.task_success:
+                tally.failed(episode)
+                bar.set_postfix(failed=len(tally.failures))
+    except BrokenProcessPool:
+        raise ValueError(f"a datagen worker process died (killed, or out of memory); the "
+                         f"{writer.n_episodes} demos in {out} are kept: rerun the same command to "
+                         "continue") from None
+
+
+def _summary(task: str, out, modes: list[str], tally: _Tally, noise: ExecutionNoise | None, started: float) -> dict:
     ds = Dataset(out)
+    successes, attempts, offsets, clipped = tally.successes, tally.attempts, tally.contact_offsets, tally.clipped
     tried = sum(attempts.values())
     return {
         "task": task,
@@ -208,13 +245,13 @@ def _fill(task_def, writer: DatasetWriter, out, n: int, modes: list[str], seed: 
         "written_now": sum(successes.values()),
         "expert_success": {m: {"k": successes[m], "n": attempts[m]} for m in modes},
         "expert_success_rate": (sum(successes.values()) / tried) if tried else None,
-        "failures": failures,
+        "failures": tally.failures,
         "frames": ds.n_frames,
         "bytes_on_disk": ds.nbytes_on_disk(),
-        "memory_gap": summarize(gaps) if gaps else None,
-        "memory_gap_side": summarize(side_gaps) if side_gaps else None,
-        "contact_offset_mm": ({"mean": float(np.mean(contact_offsets)), "median": float(np.median(contact_offsets)),
-                               "n": len(contact_offsets)} if contact_offsets else None),
+        "memory_gap": summarize(tally.gaps) if tally.gaps else None,
+        "memory_gap_side": summarize(tally.side_gaps) if tally.side_gaps else None,
+        "contact_offset_mm": ({"mean": float(np.mean(offsets)), "median": float(np.median(offsets)),
+                               "n": len(offsets)} if offsets else None),
         "clipped_actions": ({"mean": float(np.mean(clipped)), "max": int(np.max(clipped)), "n": len(clipped)}
                             if clipped else None),
         "execution_noise": None if noise is None else asdict(noise),

@@ -119,6 +119,50 @@ class GraspInitialCondition:
                    tuple(float(v) for v in d["q_arm"]), float(d["gripper_width"]))
 
 
+def _task_spec(task: dict, name: str | None) -> TaskSpec:
+    return TaskSpec(
+        name=name or task["name"],
+        modes=tuple(task["modes"]),
+        fps=float(task["control_rate"]),
+        time_limit=float(task["time_limit"]),
+        dims={"proprio": PROPRIO_DIM, "action": ACTION_DIM, "state": STATE_DIM},
+        scene_version=SCENE_VERSION,
+        layout={
+            "proprio": ["ee_x", "ee_y", "ee_z", *[f"ee_R{i}{j}" for i in range(3) for j in range(3)], "gripper_width"],
+            "action": ["target_x", "target_y", "target_z",
+                       *[f"target_R{i}{j}" for i in range(3) for j in range(3)], "target_gripper_width"],
+            "state": ["brick_x", "brick_y", "brick_z",
+                      "brick_R00", "brick_R10", "brick_R20", "brick_R01", "brick_R11", "brick_R21",
+                      *[f"iiwa_joint_{k}" for k in range(1, 8)], "gripper_width"],
+        },
+    )
+
+
+def _set_pd_gains(plant, arm, arm_gains: dict, wsg, finger_gains: dict) -> None:
+    """The PD gains of the arm's joint actuators (one per joint) and of the fingers' (shared)."""
+    for k, index in enumerate(plant.GetJointActuatorIndices(arm)):
+        gains = PdControllerGains(p=arm_gains["kp"][k], d=arm_gains["kd"][k])
+        plant.get_joint_actuator(index).set_controller_gains(gains)
+    for index in plant.GetJointActuatorIndices(wsg):
+        gains = PdControllerGains(p=finger_gains["kp"], d=finger_gains["kd"])
+        plant.get_joint_actuator(index).set_controller_gains(gains)
+
+
+def _add_gravity_compensation(builder, plant, instances) -> None:
+    """Gravity compensation of each model instance as feed-forward actuation (C++ systems)."""
+    gravity = builder.AddNamedSystem(
+        "gravity_compensation", InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation))
+    builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
+    for instance in instances:
+        indices = plant.GetJointActuatorIndices(instance)
+        select = np.zeros((len(indices), plant.num_velocities()))
+        for row, index in enumerate(indices):
+            select[row, plant.get_joint_actuator(index).joint().velocity_start()] = 1.0
+        gain = builder.AddNamedSystem(f"gravity_{plant.GetModelInstanceName(instance)}", MatrixGain(select))
+        builder.Connect(gravity.get_output_port_generalized_force(), gain.get_input_port())
+        builder.Connect(gain.get_output_port(), plant.get_actuation_input_port(instance))
+
+
 class GraspScene:
     """The grasp-and-return scene: its diagram, its task constants and its task logic."""
 
@@ -132,22 +176,7 @@ class GraspScene:
         self.q_neutral = np.array(task["q_neutral"], dtype=float)
         self.home_width = float(task["wsg_home_opening"])
         self.width_range = tuple(float(v) for v in task["wsg_opening_range"])
-        self.spec = TaskSpec(
-            name=name or task["name"],
-            modes=tuple(task["modes"]),
-            fps=float(task["control_rate"]),
-            time_limit=float(task["time_limit"]),
-            dims={"proprio": PROPRIO_DIM, "action": ACTION_DIM, "state": STATE_DIM},
-            scene_version=SCENE_VERSION,
-            layout={
-                "proprio": ["ee_x", "ee_y", "ee_z", *[f"ee_R{i}{j}" for i in range(3) for j in range(3)], "gripper_width"],
-                "action": ["target_x", "target_y", "target_z",
-                           *[f"target_R{i}{j}" for i in range(3) for j in range(3)], "target_gripper_width"],
-                "state": ["brick_x", "brick_y", "brick_z",
-                          "brick_R00", "brick_R10", "brick_R20", "brick_R01", "brick_R11", "brick_R21",
-                          *[f"iiwa_joint_{k}" for k in range(1, 8)], "gripper_width"],
-            },
-        )
+        self.spec = _task_spec(task, name)
 
         builder, plant, scene_graph = start_diagram(scenario, packages)
         self.plant, self.scene_graph = plant, scene_graph
@@ -158,52 +187,48 @@ class GraspScene:
         self.arm_joints = [plant.GetJointByName(f"iiwa_joint_{k}", arm) for k in range(1, 8)]
         self.left_joint = plant.GetJointByName("left_finger_sliding_joint", wsg)
         self.right_joint = plant.GetJointByName("right_finger_sliding_joint", wsg)
-        gains = task["arm_pd_gains"]
-        for k, index in enumerate(plant.GetJointActuatorIndices(arm)):
-            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=gains["kp"][k], d=gains["kd"][k]))
-        fg = task["finger_pd_gains"]
-        for index in plant.GetJointActuatorIndices(wsg):
-            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=fg["kp"], d=fg["kd"]))
-
+        _set_pd_gains(plant, arm, task["arm_pd_gains"], wsg, task["finger_pd_gains"])
         self.ik = ArmDiffIk(task, self.control_period)
-        self.controller = builder.AddNamedSystem(
-            "ee_controller", EndEffectorController(self.ik, self.width_range, task["workspace"],
-                                                  float(task["rotation_projection_tolerance"])))
-        builder.Connect(self.controller.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(arm))
-        builder.Connect(self.controller.GetOutputPort("wsg_desired_state"), plant.get_desired_state_input_port(wsg))
-        builder.ExportInput(self.controller.get_input_port(0), "action")
-        builder.ExportOutput(self.controller.GetOutputPort("iiwa_position"), "iiwa_position")
-        builder.ExportOutput(self.controller.GetOutputPort("wsg_position"), "wsg_position")
-
-        # Gravity compensation of the arm (and fingers) as feed-forward actuation (C++ systems).
-        gravity = builder.AddNamedSystem(
-            "gravity_compensation", InverseDynamics(plant, InverseDynamics.InverseDynamicsMode.kGravityCompensation))
-        builder.Connect(plant.get_state_output_port(), gravity.get_input_port_estimated_state())
-        for instance in (arm, wsg):
-            indices = plant.GetJointActuatorIndices(instance)
-            select = np.zeros((len(indices), plant.num_velocities()))
-            for row, index in enumerate(indices):
-                select[row, plant.get_joint_actuator(index).joint().velocity_start()] = 1.0
-            gain = builder.AddNamedSystem(f"gravity_{plant.GetModelInstanceName(instance)}", MatrixGain(select))
-            builder.Connect(gravity.get_output_port_generalized_force(), gain.get_input_port())
-            builder.Connect(gain.get_output_port(), plant.get_actuation_input_port(instance))
-
-        gripper_body = plant.GetBodyByName("body", wsg)
-        G = plant.GetFrameByName("grasp_frame", wsg)
-        X_bodyG = G.GetFixedPoseInBodyFrame()
-        observation = builder.AddNamedSystem("observation", GraspObservation(
-            plant, self.brick_body, gripper_body, X_bodyG, [j.position_start() for j in self.arm_joints],
-            (self.left_joint.position_start(), self.right_joint.position_start())))
-        builder.Connect(plant.get_body_poses_output_port(), observation.GetInputPort("body_poses"))
-        builder.Connect(plant.get_state_output_port(), observation.GetInputPort("plant_state"))
+        self.controller = self._add_controller(builder, task)
+        _add_gravity_compensation(builder, plant, (arm, wsg))
+        observation = self._add_observation(builder)
         self.cameras = cameras
         self.diagram: Diagram = export_observations_and_build(builder, plant, scene_graph, scenario, observation,
                                                               cameras=cameras, meshcat=meshcat)
         self._root_context: Context | None = None
         self.projected_rotations = 0  # actions whose rotation block the projection moved materially
         self.ik_limited_actions = 0  # actions diff IK could not reach within one period
+        self._find_places(task)
+        self.X_home = self.ik.X_neutral
+        self.neutral_vector = pose_to_vector(self.X_home, self.home_width)
 
-        # Places (world frame).
+    def _add_controller(self, builder, task: dict) -> EndEffectorController:
+        """The end-effector controller between the `action` input and the plant's desired states."""
+        plant = self.plant
+        controller = builder.AddNamedSystem(
+            "ee_controller", EndEffectorController(self.ik, self.width_range, task["workspace"],
+                                                  float(task["rotation_projection_tolerance"])))
+        builder.Connect(controller.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(self.arm))
+        builder.Connect(controller.GetOutputPort("wsg_desired_state"), plant.get_desired_state_input_port(self.wsg))
+        builder.ExportInput(controller.get_input_port(0), "action")
+        builder.ExportOutput(controller.GetOutputPort("iiwa_position"), "iiwa_position")
+        builder.ExportOutput(controller.GetOutputPort("wsg_position"), "wsg_position")
+        return controller
+
+    def _add_observation(self, builder) -> "GraspObservation":
+        plant = self.plant
+        gripper_body = plant.GetBodyByName("body", self.wsg)
+        X_bodyG = plant.GetFrameByName("grasp_frame", self.wsg).GetFixedPoseInBodyFrame()
+        observation = builder.AddNamedSystem("observation", GraspObservation(
+            plant, self.brick_body, gripper_body, X_bodyG, [j.position_start() for j in self.arm_joints],
+            (self.left_joint.position_start(), self.right_joint.position_start())))
+        builder.Connect(plant.get_body_poses_output_port(), observation.GetInputPort("body_poses"))
+        builder.Connect(plant.get_state_output_port(), observation.GetInputPort("plant_state"))
+        return observation
+
+    def _find_places(self, task: dict) -> None:
+        """The table, the mats (one per mode) and the center region, in the world frame."""
+        plant, scene_graph = self.plant, self.scene_graph
         self.table = next(iter(box_footprints(plant, scene_graph, "table", world=True).values()))
         mats = box_footprints(plant, scene_graph, "mats", world=True)
         self.mats = {mode: next(p for name, p in mats.items() if name.startswith(mode)) for mode in self.spec.modes}
@@ -211,8 +236,6 @@ class GraspScene:
         self.mat_z = float(task["mat_top_z"])
         c, s = np.array(task["center_region"]["center"]), np.array(task["center_region"]["size"]) / 2
         self.center_region = shapely.box(c[0] - s[0], c[1] - s[1], c[0] + s[0], c[1] + s[1])
-        self.X_home = self.ik.X_neutral
-        self.neutral_vector = pose_to_vector(self.X_home, self.home_width)
 
     # ---- initial conditions -------------------------------------------------------------------
     def sample_initial_condition(self, rng: np.random.Generator, mode: str) -> GraspInitialCondition:

@@ -25,7 +25,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 import lcdp.envs
-from lcdp.envs.monitor import COVERAGE_KEYS, episode_outcome
+from lcdp.envs.monitor import episode_outcome
 from lcdp.envs.scene import rgb
 
 
@@ -44,6 +44,20 @@ class Trial:
 def trial_plan(modes: tuple[str, ...], n: int, base_seed: int) -> list[Trial]:
     """Trial i runs in mode i mod |modes| (so n/2 per side for the memory tasks) with seed base + i."""
     return [Trial(i, base_seed + i, modes[i % len(modes)]) for i in range(n)]
+
+
+class _Trace:
+    """What a trial saw at its policy ticks: times, proprio and state, the actions executed, frames."""
+
+    def __init__(self):
+        self.times: list[float] = []
+        self.lowdim: dict[str, list] = {"proprio": [], "state": [], "action": []}
+        self.frames: list[np.ndarray] = []
+
+    def add(self, t: float, obs: dict, names: list[str]) -> None:
+        self.times.append(t)
+        for name in names:
+            self.lowdim[name].append(obs[name])
 
 
 class ClosedLoop:
@@ -84,89 +98,102 @@ class ClosedLoop:
         tick will observe) and returns the trial's record. `run` drives it alone; `run_lockstep` drives
         many at once. `log_steps`: the record carries its per-step log under `_steps` (`lcdp.eval.steps`)."""
         started = time.time()
-        scene, spec = self.scene, self.scene.spec
+        scene = self.scene
         ic = scene.sample_initial_condition(np.random.default_rng(trial.seed), trial.mode)
         monitor = scene.new_monitor(trial.mode)
-        frames: list[np.ndarray] = []
-        lowdim: dict[str, list] = {"proprio": [], "state": [], "action": []}
-        times: list[float] = []
-        reason = None
-        steps = 0
-        limit = int(round((time_limit or spec.time_limit) / scene.control_period))
+        trace = _Trace()
+        limit = int(round((time_limit or scene.spec.time_limit) / scene.control_period))
+        error = tb = None
         try:
-            self.context.SetTime(0.0)
-            self.diagram.SetDefaultContext(self.context)
-            scene.set_initial_condition(self.context, ic)
-            policy_context = self.policy.GetMyMutableContextFromRoot(self.context)
-            self.policy.reset_trial(policy_context, seed=trial.seed, initial_condition=ic,
-                                    initial_action=scene.initial_action(ic))
-            if self.meshcat is not None:
-                self.meshcat.Delete("/drake/visualizer")
-            self.simulator.Initialize()
-            while steps < limit:
-                obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
-                scene.update_monitor(monitor, self.context.get_time(), obs)
-                for name in self._names:
-                    lowdim[name].append(obs[name])
-                times.append(self.context.get_time())
-                if record_frames:
-                    frames.append(np.concatenate([rgb(self._scene_output(n)) for n in self.images], axis=1))
-                if monitor.done:
-                    break
-                yield
-                steps += 1
-                self.simulator.AdvanceTo(steps * scene.control_period)
-                lowdim["action"].append(np.array(self.policy.GetOutputPort("action").Eval(policy_context)))
-                if self.policy.invalid_actions(policy_context):
-                    reason = "invalid_action"
-                    break
-            else:
-                obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
-                scene.update_monitor(monitor, self.context.get_time(), obs)
+            policy_context = self._start(trial, ic)
+            reason = yield from self._ticks(monitor, limit, trace, policy_context, record_frames)
+            if reason == "invalid_action":  # an external policy says what was wrong with its chunk
+                error = getattr(self.policy, "last_error", None)
         except StopEvaluation:
             raise
         except Exception as err:  # the trial fails, the evaluation goes on
             reason = "simulator_error"
             error = f"{type(err).__name__}: {err}"
             tb = traceback.format_exc(limit=3)
-        else:
-            error = tb = None
-            if reason == "invalid_action":  # an external policy says what was wrong with its chunk
-                error = getattr(self.policy, "last_error", None)
+        # invalid_action or simulator_error abort the trial (a failure); the loop's own limit is a
+        # whole number of policy periods
+        outcome = episode_outcome(monitor, self.context.get_time(), limit * scene.control_period, aborted=reason)
+        record = self._record(trial, ic, outcome, started)
+        if error:
+            record["error"] = error
+        if tb:
+            record["traceback"] = tb
+        self._add_contact_offset(record, trace.lowdim)
+        if record_frames:
+            record["_frames"] = trace.frames
+        if log_steps:
+            record["_steps"] = self._step_log(trace.times, trace.lowdim)
+        return record
+
+    def _start(self, trial: Trial, ic):
+        """Reset the whole context to the trial's initial condition and the policy to the trial; the
+        policy's context."""
+        self.context.SetTime(0.0)
+        self.diagram.SetDefaultContext(self.context)
+        self.scene.set_initial_condition(self.context, ic)
+        policy_context = self.policy.GetMyMutableContextFromRoot(self.context)
+        self.policy.reset_trial(policy_context, seed=trial.seed, initial_condition=ic,
+                                initial_action=self.scene.initial_action(ic))
+        if self.meshcat is not None:
+            self.meshcat.Delete("/drake/visualizer")
+        self.simulator.Initialize()
+        return policy_context
+
+    def _ticks(self, monitor, limit: int, trace: "_Trace", policy_context, record_frames: bool):
+        """Observe, pause for the policy's tick, advance one period, up to `limit` periods or the task's
+        end; returns `invalid_action` when the policy emitted one (else None)."""
+        scene = self.scene
+        for steps in range(limit):
+            obs = self._observe(monitor)
+            trace.add(self.context.get_time(), obs, self._names)
+            if record_frames:
+                trace.frames.append(np.concatenate([rgb(self._scene_output(n)) for n in self.images], axis=1))
+            if monitor.done:
+                return None
+            yield
+            self.simulator.AdvanceTo((steps + 1) * scene.control_period)
+            trace.lowdim["action"].append(np.array(self.policy.GetOutputPort("action").Eval(policy_context)))
+            if self.policy.invalid_actions(policy_context):
+                return "invalid_action"
+        self._observe(monitor)
+        return None
+
+    def _observe(self, monitor) -> dict:
+        obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
+        self.scene.update_monitor(monitor, self.context.get_time(), obs)
+        return obs
+
+    def _record(self, trial: Trial, ic, outcome, started: float) -> dict:
         try:
             final_state = [round(float(v), 6) for v in self._scene_output("state")]
         except Exception:
             final_state = None
-        # invalid_action or simulator_error abort the trial (a failure); the loop's own limit is a
-        # whole number of policy periods
-        outcome = episode_outcome(monitor, self.context.get_time(), limit * scene.control_period, aborted=reason)
-        record = {
+        return {
             "trial": trial.index,
             "seed": trial.seed,
             "mode": trial.mode,
-            **{key: outcome[key] for key in ("task_success", "manipulation_completion", "events", "failure_reason")},
-            **{key: outcome[key] for key in COVERAGE_KEYS if key in outcome},
+            **outcome.to_record(),
             "sim_time": round(self.context.get_time(), 3),
             "wall_time": round(time.time() - started, 3),
             "initial_condition": ic.to_dict(),
             "final_state": final_state,
         }
-        if error:
-            record["error"] = error
-        if tb:
-            record["traceback"] = tb
-        if self.task.robot == lcdp.envs.ARM and lowdim["action"] and record["manipulation_completion"]:
-            from lcdp.datagen.analytics import first_contact_offset
 
-            n = len(lowdim["action"])
-            contact = first_contact_offset(scene, {k: np.stack(v[:n]) for k, v in lowdim.items()})
-            if contact is not None:  # where the fingers first touched the brick (m)
-                record["contact_offset_mm"] = round(1000.0 * contact["contact_offset"], 3)
-        if record_frames:
-            record["_frames"] = frames
-        if log_steps:
-            record["_steps"] = self._step_log(times, lowdim)
-        return record
+    def _add_contact_offset(self, record: dict, lowdim: dict[str, list]) -> None:
+        """An arm trial that completed the manipulation: where the fingers first touched the brick (mm)."""
+        if self.task.robot != lcdp.envs.ARM or not lowdim["action"] or not record["manipulation_completion"]:
+            return
+        from lcdp.datagen.analytics import first_contact_offset
+
+        n = len(lowdim["action"])
+        contact = first_contact_offset(self.scene, {k: np.stack(v[:n]) for k, v in lowdim.items()})
+        if contact is not None:
+            record["contact_offset_mm"] = round(1000.0 * contact["contact_offset"], 3)
 
     def _step_log(self, times: list[float], lowdim: dict[str, list]) -> dict:
         """t, state and proprio at every policy tick and at the end (its last state row is the record's

@@ -182,17 +182,7 @@ def expert_initial_condition(scene, brick: np.ndarray, q0: np.ndarray, width0: f
 
 def run(args) -> int:
     task = deployable_task(args.task, "deploy")
-    if args.policy is None:
-        args.policy = "checkpoint" if args.ckpt else None
-    if args.policy is None:
-        raise ValueError(f"give --ckpt PATH (a {args.task} checkpoint) or --policy expert")
-    if args.policy == "checkpoint" and not args.ckpt:
-        raise ValueError("--policy checkpoint needs --ckpt PATH")
-    if args.policy == "expert" and args.ckpt:
-        raise ValueError("--policy expert takes no --ckpt")
-    for name in ("status_timeout", "camera_timeout", "startup_timeout", "command_rate", "realtime_rate"):
-        if getattr(args, name) <= 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be positive")
+    _check_arguments(args)
     # The task's scene without cameras: its controller, dims, rate, time limit and expert geometry.
     scene = task.make_scene(cameras=False)
     if args.policy == "checkpoint":
@@ -201,10 +191,7 @@ def run(args) -> int:
     import torch
     from pydrake.systems.analysis import Simulator
 
-    from lcdp.envs.arm_control import EndEffectorController
-    from lcdp.eval.hardware.deploy_diagram import (
-        DeployOptions, build_deploy_diagram, decode_brick, decode_initial, iiwa_command_message,
-        wsg_command_message)
+    from lcdp.eval.hardware.deploy_diagram import DeployOptions, build_deploy_diagram
     from lcdp.eval.hardware.lcm_url import open_lcm, warn_if_exposed
 
     torch.set_num_threads(max(1, args.threads))
@@ -218,9 +205,67 @@ def run(args) -> int:
         _log(f"this policy reads the privileged state: the brick pose comes from {ch.BRICK_STATE}, "
              f"which only `lcdp sim-robot` publishes (a real cell has no such feed)")
     duration = float(args.duration if args.duration is not None else scene.spec.time_limit)
-    period = scene.control_period
+    q0, width0 = _wait_for_robot(args, deploy, spec.name)
 
-    _log(f"{spec.name} on {args.lcm}: waiting up to {args.startup_timeout:g} s for "
+    latency = CommandLatency(lcm)
+    simulator = Simulator(deploy.diagram)
+    contexts = deploy.contexts(simulator.get_mutable_context())
+    _reset_policy(args, scene, deploy, contexts, q0, width0)
+    timers = _time_policy_compute(deploy.policy)
+    stop = StopRequest()
+    simulator.set_target_realtime_rate(args.realtime_rate)
+    deploy.safety.initialize(contexts["safety"], q0, width0)
+    simulator.Initialize()
+    deploy.watch.reset_rates()
+    _log(f"started from the measured robot (arm q = {np.array2string(q0, precision=3)}, gripper {width0:.3f} m); "
+         f"running {duration:g} s, Ctrl-C stops")
+    loop = _drive(simulator, deploy, contexts["safety"], latency, stop, args.realtime_rate,
+                  period=scene.control_period, steps=int(round(duration / scene.control_period)),
+                  sub_steps=max(1, int(round(scene.control_period / options.command_period))))
+    holding = deploy.safety.holding(contexts["safety"])
+    if not holding:
+        _repeat_last_command(lcm, deploy.safety, contexts["safety"], simulator.get_context().get_time())
+    if loop["ended"].startswith("stopped"):
+        _log(f"{loop['ended']}: the arm holds its last command")
+    record = {
+        "task": args.task,
+        "policy": spec.name,
+        "ended": "hold" if holding else loop["ended"],
+        "hold": holding,
+        "hold_reason": deploy.safety.hold_reason,
+        **_run_figures(deploy, contexts, loop, simulator.get_context().get_time()),
+        "command_round_trip": latency.summary(),
+        "commands_sent": dict(deploy.publisher.sent),
+        "policy_compute": {name: t.summary() for name, t in timers.items()},
+        "safety": deploy.safety.info(contexts["safety"]),
+        "invalid_actions": deploy.policy.invalid_actions(contexts["policy"]),
+        "seed": args.seed,
+    }
+    print(json.dumps(record), flush=True)
+    return EXIT_HOLD if holding else 0
+
+
+def _check_arguments(args) -> None:
+    """`--policy` defaults to `checkpoint` with a `--ckpt`; refuse a policy without what it needs, and
+    timeouts and rates that are not positive."""
+    if args.policy is None:
+        args.policy = "checkpoint" if args.ckpt else None
+    if args.policy is None:
+        raise ValueError(f"give --ckpt PATH (a {args.task} checkpoint) or --policy expert")
+    if args.policy == "checkpoint" and not args.ckpt:
+        raise ValueError("--policy checkpoint needs --ckpt PATH")
+    if args.policy == "expert" and args.ckpt:
+        raise ValueError("--policy expert takes no --ckpt")
+    for name in ("status_timeout", "camera_timeout", "startup_timeout", "command_rate", "realtime_rate"):
+        if getattr(args, name) <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive")
+
+
+def _wait_for_robot(args, deploy, policy_name: str) -> tuple[np.ndarray, float]:
+    """Wait for every stream the run needs; the measured arm joints and gripper opening."""
+    from lcdp.eval.hardware.deploy_diagram import decode_initial
+
+    _log(f"{policy_name} on {args.lcm}: waiting up to {args.startup_timeout:g} s for "
          + ", ".join(deploy.required))
     missing = deploy.watch.wait_for(deploy.required, args.startup_timeout)
     if missing:
@@ -228,91 +273,85 @@ def run(args) -> int:
             f"no message on {', '.join(missing)} within {args.startup_timeout:g} s on LCM URL {args.lcm!r}: is the "
             f"robot's driver (or `lcdp sim-robot {args.task} --lcm {args.lcm}`) running on the same URL? "
             f"Nothing was commanded.")
-    q0, width0 = decode_initial(deploy.watch, deploy.n_joints)
+    return decode_initial(deploy.watch, deploy.n_joints)
 
-    latency = CommandLatency(lcm)
-    simulator = Simulator(deploy.diagram)
-    root = simulator.get_mutable_context()
-    contexts = deploy.contexts(root)
+
+def _reset_policy(args, scene, deploy, contexts, q0, width0: float) -> None:
+    """The controller and the policy start from the measured robot (the expert also from the brick's
+    measured pose)."""
+    from lcdp.envs.arm_control import EndEffectorController
+    from lcdp.eval.hardware.deploy_diagram import decode_brick
+
     contexts["controller"].SetDiscreteState(EndEffectorController.initial_state(q0, width0))
-    initial_action = deploy.proprio.proprio(q0, width0)
     ic = None
     if args.policy == "expert":
         ic = expert_initial_condition(scene, decode_brick(deploy.watch), q0, width0)
         _log(f"expert: brick on the {ic.mode} mat at ({ic.brick_xy[0]:.3f}, {ic.brick_xy[1]:.3f})")
     deploy.policy.reset_trial(contexts["policy"], seed=args.seed, initial_condition=ic,
-                              initial_action=initial_action)
+                              initial_action=deploy.proprio.proprio(q0, width0))
+
+
+def _time_policy_compute(policy_system) -> dict[str, Timed]:
+    """A diffusion policy's frame encoding and denoising, timed in place."""
     timers = {}
-    inner = getattr(deploy.policy, "policy", None)
+    inner = getattr(policy_system, "policy", None)
     if inner is not None and hasattr(inner, "predict_from_embeddings"):
         for name, items in (("encode_frame", _frames_in), ("predict_from_embeddings", None)):
             timers[name] = Timed(getattr(inner, name), items)
             setattr(inner, name, timers[name])
-    safety = deploy.safety
+    return timers
 
-    stop = StopRequest()
 
-    simulator.set_target_realtime_rate(args.realtime_rate)
-    safety.initialize(contexts["safety"], q0, width0)
-    simulator.Initialize()
-    deploy.watch.reset_rates()
-    _log(f"started from the measured robot (arm q = {np.array2string(q0, precision=3)}, gripper {width0:.3f} m); "
-         f"running {duration:g} s, Ctrl-C stops")
+def _drive(simulator, deploy, safety_context, latency: CommandLatency, stop: StopRequest, realtime_rate: float,
+           *, period: float, steps: int, sub_steps: int) -> dict:
+    """Run up to `steps` policy periods, one command period at a time so that every command sent is
+    known to the latency probe, until a stop signal or a HOLD; the policy steps run, why it ended,
+    the wall time and how far the run fell behind real time at most."""
+    safety, root = deploy.safety, simulator.get_context()
     started = time.monotonic()
     behind_max = 0.0
-    steps = 0
+    done = 0
     ended = "duration"
     last_q = None
-    limit = int(round(duration / period))
-    sub_steps = max(1, int(round(period / options.command_period)))
-    while steps < limit:
+    while done < steps:
         if stop.signal is not None:
             ended = f"stopped ({stop.signal})"
             break
-        steps += 1
-        # Advance one command period at a time so that every command sent is known to the latency probe.
+        done += 1
         for j in range(1, sub_steps + 1):
-            simulator.AdvanceTo(((steps - 1) + j / sub_steps) * period)
-            if safety.holding(contexts["safety"]):
+            simulator.AdvanceTo(((done - 1) + j / sub_steps) * period)
+            if safety.holding(safety_context):
                 break  # nothing was sent in this update, and nothing will be
-            q_cmd = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
+            q_cmd = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(safety_context))
             if last_q is None or np.any(q_cmd != last_q):
                 latency.on_command(q_cmd, time.monotonic())
                 last_q = q_cmd
-        behind_max = max(behind_max, (time.monotonic() - started) - root.get_time() / args.realtime_rate)
-        if safety.holding(contexts["safety"]):
+        behind_max = max(behind_max, (time.monotonic() - started) - root.get_time() / realtime_rate)
+        if safety.holding(safety_context):
             break  # HOLD ends the run: the robot's drivers hold, this process has nothing left to send
-    wall = time.monotonic() - started
-    holding = safety.holding(contexts["safety"])
-    if not holding:
-        # Leave the arm and gripper where they were last told to be (one more copy of the last command).
-        q_last = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(contexts["safety"]))
-        w_last = float(safety.GetOutputPort("wsg_position_command").Eval(contexts["safety"])[0])
-        utime = int(root.get_time() * 1e6)
-        lcm.Publish(ch.IIWA_COMMAND, iiwa_command_message(q_last, utime))
-        lcm.Publish(ch.WSG_COMMAND, wsg_command_message(w_last, utime))
-    if ended.startswith("stopped"):
-        _log(f"{ended}: the arm holds its last command")
-    stats = deploy.watch.stats
-    record = {
-        "task": args.task,
-        "policy": spec.name,
-        "ended": "hold" if holding else ended,
-        "hold": holding,
-        "hold_reason": safety.hold_reason,
-        "sim_time": round(root.get_time(), 3),
+    return {"steps": done, "ended": ended, "wall": time.monotonic() - started, "behind_max": behind_max}
+
+
+def _repeat_last_command(lcm, safety, safety_context, t: float) -> None:
+    """Leave the arm and gripper where they were last told to be (one more copy of the last command)."""
+    from lcdp.eval.hardware.deploy_diagram import iiwa_command_message, wsg_command_message
+
+    q_last = np.asarray(safety.GetOutputPort("iiwa_position_command").Eval(safety_context))
+    w_last = float(safety.GetOutputPort("wsg_position_command").Eval(safety_context)[0])
+    utime = int(t * 1e6)
+    lcm.Publish(ch.IIWA_COMMAND, iiwa_command_message(q_last, utime))
+    lcm.Publish(ch.WSG_COMMAND, wsg_command_message(w_last, utime))
+
+
+def _run_figures(deploy, contexts, loop: dict, sim_time: float) -> dict:
+    """The run's timing and the streams' receive rates."""
+    wall, stats = loop["wall"], deploy.watch.stats
+    return {
+        "sim_time": round(sim_time, 3),
         "wall_time": round(wall, 3),
-        "policy_steps": steps,
-        "policy_rate_hz": round(steps / wall, 2) if wall > 0 else None,
-        "behind_real_time_max_s": round(max(0.0, behind_max), 4),
+        "policy_steps": loop["steps"],
+        "policy_rate_hz": round(loop["steps"] / wall, 2) if wall > 0 else None,
+        "behind_real_time_max_s": round(max(0.0, loop["behind_max"]), 4),
         "receive_rate_hz": {c: None if s.rate() is None else round(s.rate(), 1) for c, s in stats.items()},
         "receive_max_gap_s": {c: round(s.gaps_max, 4) for c, s in stats.items()},
-        "command_round_trip": latency.summary(),
-        "commands_sent": dict(deploy.publisher.sent),
-        "policy_compute": {name: t.summary() for name, t in timers.items()},
-        "safety": safety.info(contexts["safety"]),
-        "invalid_actions": deploy.policy.invalid_actions(contexts["policy"]),
-        "seed": args.seed,
     }
-    print(json.dumps(record), flush=True)
-    return EXIT_HOLD if holding else 0

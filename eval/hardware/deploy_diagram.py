@@ -24,6 +24,7 @@ the hardware has no other end-effector measurement.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -187,67 +188,95 @@ def build_deploy_diagram(policy_system, scene, lcm, options: DeployOptions | Non
     overhead_image / wrist_image / proprio / state) to the LCM hardware interface on `lcm`, with the
     controller, rate and dims of `scene` (the task's arm scene; its own diagram is not used)."""
     options = options or DeployOptions()
-    ik, dims = scene.controller.ik, scene.spec.dims
+    ik = scene.controller.ik
     n_joints = ik.plant.num_positions()
     builder = DiagramBuilder()
     # One LcmInterfaceSystem of our own pumps the bus (never an object from LcmBuses.Find()).
     interface = builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
+    subscriber = functools.partial(_subscriber, builder, interface)
+    iiwa_status, wsg_status = _add_status_receivers(builder, subscriber, n_joints)
+    proprio = builder.AddNamedSystem("proprio", ArmProprio(ik, scene.spec.dims["proprio"]))
+    builder.Connect(iiwa_status.GetOutputPort("position_measured"), proprio.get_input_port(0))
+    builder.Connect(wsg_status.GetOutputPort("state"), proprio.get_input_port(1))
 
-    def subscriber(channel, lcm_type, cpp=True):
-        return builder.AddNamedSystem(f"sub_{channel}", LcmSubscriberSystem.Make(
-            channel, lcm_type, interface, use_cpp_serializer=cpp))
+    policy = builder.AddNamedSystem("policy", policy_system)
+    required, timeouts = _feed_policy(builder, subscriber, policy, proprio, iiwa_status, wsg_status,
+                                      scene.spec.dims["state"], options)
+    controller = builder.AddNamedSystem("ee_controller", controller_like(scene.controller))
+    builder.Connect(policy.GetOutputPort("action"), controller.GetInputPort("action"))
 
+    watch = LcmWatch(lcm, sorted(set(required) | {ch.IIWA_STATUS, ch.WSG_STATUS}))
+    safety, publisher = _add_safe_commands(builder, lcm, controller, watch, timeouts, options)
+    diagram = builder.Build()
+    diagram.set_name("lcdp_deploy")
+    inputs = [policy.get_input_port(i).get_name() for i in range(policy.num_input_ports())]
+    return DeployDiagram(diagram, policy, controller, safety, publisher, proprio, iiwa_status, wsg_status, watch,
+                         interface, required, inputs)
+
+
+def _subscriber(builder, interface, channel, lcm_type, cpp=True):
+    return builder.AddNamedSystem(f"sub_{channel}", LcmSubscriberSystem.Make(
+        channel, lcm_type, interface, use_cpp_serializer=cpp))
+
+
+def _add_status_receivers(builder, subscriber, n_joints: int):
+    """The arm's and the gripper's status, decoded (IiwaStatusReceiver, SchunkWsgStatusReceiver)."""
     iiwa_sub = subscriber(ch.IIWA_STATUS, lcmt_iiwa_status)
     iiwa_status = builder.AddNamedSystem("iiwa_status", IiwaStatusReceiver(n_joints))
     builder.Connect(iiwa_sub.get_output_port(), iiwa_status.get_input_port())
     wsg_sub = subscriber(ch.WSG_STATUS, lcmt_schunk_wsg_status)
     wsg_status = builder.AddNamedSystem("wsg_status", SchunkWsgStatusReceiver())
     builder.Connect(wsg_sub.get_output_port(), wsg_status.GetInputPort("lcmt_schunk_wsg_status"))
+    return iiwa_status, wsg_status
+
+
+def _feed_policy(builder, subscriber, policy, proprio, iiwa_status, wsg_status, state_dim: int,
+                 options: DeployOptions) -> tuple[list[str], dict[str, float]]:
+    """Connect each of the policy's inputs to what the bus carries for it; the channels the startup
+    waits for and the watchdog's timeout of each."""
     q_measured = iiwa_status.GetOutputPort("position_measured")
     wsg_measured = wsg_status.GetOutputPort("state")
-
-    proprio = builder.AddNamedSystem("proprio", ArmProprio(ik, dims["proprio"]))
-    builder.Connect(q_measured, proprio.get_input_port(0))
-    builder.Connect(wsg_measured, proprio.get_input_port(1))
-
-    policy = builder.AddNamedSystem("policy", policy_system)
     required = [ch.IIWA_STATUS, ch.WSG_STATUS]
     timeouts = {ch.IIWA_STATUS: options.status_timeout, ch.WSG_STATUS: options.status_timeout}
-    inputs = [policy.get_input_port(i).get_name() for i in range(policy.num_input_ports())]
-    for name in inputs:
-        port = policy.GetInputPort(name)
+    for i in range(policy.num_input_ports()):
+        port = policy.get_input_port(i)
+        name = port.get_name()
         if name == "proprio":
             builder.Connect(proprio.get_output_port(), port)
-        elif name.endswith("_image"):
+            continue
+        if name.endswith("_image"):
             camera = name[: -len("_image")]
             channel = ch.camera_channel(camera)
             sub = subscriber(channel, lcmt_image_array)
             decode = builder.AddNamedSystem(f"images_{camera}", LcmImageArrayToImages())
             builder.Connect(sub.get_output_port(), decode.image_array_t_input_port())
             builder.Connect(decode.color_image_output_port(), port)
-            required.append(channel)
-            timeouts[channel] = max(options.camera_timeout, options.status_timeout)
         elif name == "state":
-            sub = subscriber(ch.BRICK_STATE, lcmt_scope, cpp=False)
-            state = builder.AddNamedSystem("privileged_state", PrivilegedState(n_joints, dims["state"]))
+            channel = ch.BRICK_STATE
+            sub = subscriber(channel, lcmt_scope, cpp=False)
+            state = builder.AddNamedSystem("privileged_state", PrivilegedState(q_measured.size(), state_dim))
             builder.Connect(sub.get_output_port(), state.get_input_port(0))
             builder.Connect(q_measured, state.get_input_port(1))
             builder.Connect(wsg_measured, state.get_input_port(2))
             builder.Connect(state.get_output_port(), port)
-            required.append(ch.BRICK_STATE)
-            timeouts[ch.BRICK_STATE] = max(options.camera_timeout, options.status_timeout)
         else:
             raise ValueError(f"the policy system has an input {name!r} that the hardware interface "
                              f"cannot feed (it feeds proprio, <camera>_image and, in simulation, state)")
+        required.append(channel)
+        timeouts[channel] = max(options.camera_timeout, options.status_timeout)
+    return required, timeouts
 
-    controller = builder.AddNamedSystem("ee_controller", controller_like(scene.controller))
-    builder.Connect(policy.GetOutputPort("action"), controller.GetInputPort("action"))
 
-    watch = LcmWatch(lcm, sorted(set(required) | {ch.IIWA_STATUS, ch.WSG_STATUS}))
-    lo = ik.plant.GetPositionLowerLimits() + options.joint_limit_margin
-    hi = ik.plant.GetPositionUpperLimits() - options.joint_limit_margin
+def _add_safe_commands(builder, lcm, controller, watch: LcmWatch, timeouts: dict[str, float],
+                       options: DeployOptions):
+    """The controller's desired arm position and opening through the safety filter to the command
+    publisher (which sends nothing once the filter holds)."""
+    plant = controller.ik.plant
+    n_joints = plant.num_positions()
+    lo = plant.GetPositionLowerLimits() + options.joint_limit_margin
+    hi = plant.GetPositionUpperLimits() - options.joint_limit_margin
     safety = builder.AddNamedSystem("safety", CommandSafetyFilter(
-        q_lo=lo, q_hi=hi, v_max=options.velocity_fraction * ik.plant.GetVelocityUpperLimits(),
+        q_lo=lo, q_hi=hi, v_max=options.velocity_fraction * plant.GetVelocityUpperLimits(),
         width_range=(controller.width_lo, controller.width_hi), period=options.command_period, watch=watch,
         timeouts=timeouts))
     take_q = builder.AddNamedSystem("arm_desired_position", MatrixGain(
@@ -260,11 +289,7 @@ def build_deploy_diagram(policy_system, scene, lcm, options: DeployOptions | Non
     for name in ("iiwa_position", "wsg_position"):
         builder.Connect(safety.GetOutputPort(f"{name}_command"), publisher.GetInputPort(name))
     builder.Connect(safety.GetOutputPort("commanding"), publisher.GetInputPort("commanding"))
-
-    diagram = builder.Build()
-    diagram.set_name("lcdp_deploy")
-    return DeployDiagram(diagram, policy, controller, safety, publisher, proprio, iiwa_status, wsg_status, watch,
-                         interface, required, inputs)
+    return safety, publisher
 
 
 def decode_initial(watch: LcmWatch, n_joints: int) -> tuple[np.ndarray, float]:
