@@ -191,7 +191,7 @@ def run(args) -> int:
     import torch
     from pydrake.systems.analysis import Simulator
 
-    from lcdp.eval.hardware.deploy_diagram import DeployOptions, build_deploy_diagram
+    from lcdp.eval.hardware.deploy_diagram import DeployOptions
     from lcdp.eval.hardware.lcm_url import open_lcm, warn_if_exposed
 
     torch.set_num_threads(max(1, args.threads))
@@ -200,10 +200,7 @@ def run(args) -> int:
     system, spec = make_policy_system(args, scene)
     options = DeployOptions(command_period=1.0 / args.command_rate, status_timeout=args.status_timeout,
                             camera_timeout=args.camera_timeout)
-    deploy = build_deploy_diagram(system, scene, lcm, options)
-    if "state" in deploy.inputs:
-        _log(f"this policy reads the privileged state: the brick pose comes from {ch.BRICK_STATE}, "
-             f"which only `lcdp sim-robot` publishes (a real cell has no such feed)")
+    deploy = _deploy_diagram(system, scene, lcm, options)
     duration = float(args.duration if args.duration is not None else scene.spec.time_limit)
     q0, width0 = _wait_for_robot(args, deploy, spec.name)
 
@@ -259,6 +256,18 @@ def _check_arguments(args) -> None:
     for name in ("status_timeout", "camera_timeout", "startup_timeout", "command_rate", "realtime_rate"):
         if getattr(args, name) <= 0:
             raise ValueError(f"--{name.replace('_', '-')} must be positive")
+
+
+def _deploy_diagram(system, scene, lcm, options):
+    """The policy system wired to the bus (`build_deploy_diagram`); a state policy is told where its
+    state comes from."""
+    from lcdp.eval.hardware.deploy_diagram import build_deploy_diagram
+
+    deploy = build_deploy_diagram(system, scene, lcm, options)
+    if "state" in deploy.inputs:
+        _log(f"this policy reads the privileged state: the brick pose comes from {ch.BRICK_STATE}, "
+             f"which only `lcdp sim-robot` publishes (a real cell has no such feed)")
+    return deploy
 
 
 def _wait_for_robot(args, deploy, policy_name: str) -> tuple[np.ndarray, float]:
