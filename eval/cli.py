@@ -9,14 +9,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
-from lcdp.eval.config import DEFAULT_TRIAL_SEED, EvalConfig, PolicySpec
+from lcdp.eval import settings as eval_settings
+from lcdp.eval.config import EvalConfig, PolicySpec
+from lcdp.eval.settings import EvalSettings
+from lcdp.settings import add_flags, flag_fields
 
 
 def _evaluation_options() -> argparse.ArgumentParser:
-    """The options of `lcdp eval TASK` (a parent parser shared by every task's subcommand)."""
+    """The options of `lcdp eval TASK` (a parent parser shared by every task's subcommand): those that
+    choose the policy and the output, then one per `EvalSettings` field (eval/settings.py)."""
     parser = argparse.ArgumentParser(add_help=False)
     a = parser.add_argument
     a("--ckpt", help="a checkpoint folder, or a run folder: every checkpoint it saved")
@@ -24,38 +28,15 @@ def _evaluation_options() -> argparse.ArgumentParser:
       help="`expert` scores the scripted expert through the same path; `py:MODULE:FACTORY` a Python policy "
       "FACTORY() builds (reset(), act(obs) -> action chunk); `remote:HOST:PORT` a policy server speaking "
       "lcdp's wire protocol (README: Benchmark your own policy). Default: checkpoint")
-    a("--policy-timeout", type=float, default=30.0,
-      help="remote policies: seconds the server may take to connect or to answer one request (default 30)")
-    a("--trials", type=int, default=200)
-    a("--seed", type=int, default=DEFAULT_TRIAL_SEED,
-      help=f"first trial seed (default {DEFAULT_TRIAL_SEED}, disjoint from datagen's)")
-    a("--workers", type=int, default=1, help="simulation processes (spawned)")
     a("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
       help="run the trials as Ray tasks: on the cluster at ADDRESS (HOST:PORT, or `auto` for the one "
       "`ray start` runs here), or on a private local Ray instance without one; the cluster's CPUs "
       "decide how many run at once (--workers is not used)")
-    a("--device", default="cpu", help="torch device of the policy")
-    a("--context", type=int, default=None, help="context length to run (variable-history checkpoints)")
-    a("--n-action-steps", type=int, default=None, help="actions executed per replanning (default: the checkpoint's, 8)")
-    a("--verify", type=int, default=0, help="past-token verification: sample K chunks, keep the best match")
-    a("--videos", type=int, default=0, help="write videos of the first K trials")
-    a("--meshcat-html", type=int, default=0, help="write Meshcat recordings of the first K trials")
     a("--out", default=None, help="output folder (default: runs/eval/TASK-POLICY)")
     a("--resume", action="store_true", help="run only the trials not yet recorded in --out")
     a("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
-    a("--time-limit", type=float, default=None,
-      help="end trials earlier than the task's limit (quick checks only; recorded in the summary)")
-    a("--batch", type=int, default=1,
-      help="checkpoint policies: trials each worker runs side by side, sampled in one denoiser batch")
-    a("--threads", type=int, default=1, help="torch threads per process (0: torch's default)")
-    a("--select-trials", type=int, default=0, metavar="K",
-      help="--ckpt RUN: choose the checkpoint on K selection trials (seeds disjoint from the reporting ones) and "
-      "evaluate only the chosen one on --trials; without it the best of a run's checkpoints is chosen on the "
-      "trials it is reported on, and marked so")
-    a("--log-steps", action="store_true",
-      help="write each trial's per-step log (state, proprio, actions at the policy rate) to OUT/steps/ "
-      "(lcdp.eval.steps.load(OUT, trial))")
     a("--quiet", action="store_true")
+    add_flags(parser, eval_settings.EvalSettings)
     return parser
 
 
@@ -89,18 +70,30 @@ def parse_shard(text: str) -> tuple[int, int]:
         raise ValueError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
 
 
+def settings_of(args: argparse.Namespace) -> EvalSettings:
+    """The evaluation settings the command line gave (their defaults where it gave none)."""
+    cls = eval_settings.EvalSettings
+    return cls(**{f.name: getattr(args, f.name) for f in flag_fields(cls)})
+
+
+def _held_by(cls, settings: EvalSettings) -> dict:
+    """The settings that `cls` (EvalConfig, PolicySpec) holds as fields of the same name."""
+    names = {f.name for f in fields(cls)}
+    return {f.name: getattr(settings, f.name) for f in fields(settings) if f.name in names}
+
+
 def policy_specs(args: argparse.Namespace, skipped: list[str] | None = None) -> list[PolicySpec]:
     """The expert, or every checkpoint `--ckpt` names (one folder, or the checkpoints a run saved).
     With a `skipped` list, a run's unreadable checkpoints are left out and their errors added to it."""
+    settings = settings_of(args)
     if (args.policy or "checkpoint") != "checkpoint":
-        return [PolicySpec.parse(args.policy, timeout=args.policy_timeout)]
+        return [PolicySpec.parse(args.policy, timeout=settings.policy_timeout)]
     if not args.ckpt:
         raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")
     from lcdp.policy.checkpoint import list_checkpoints
 
-    specs = [PolicySpec(kind="checkpoint", ckpt=str(ckpt), device=args.device, context=args.context,
-                        n_action_steps=args.n_action_steps, verify=args.verify)
-             for ckpt in list_checkpoints(args.ckpt, skipped)]
+    held = {k: v for k, v in _held_by(PolicySpec, settings).items() if k != "timeout"}
+    specs = [PolicySpec(kind="checkpoint", ckpt=str(ckpt), **held) for ckpt in list_checkpoints(args.ckpt, skipped)]
     if not specs:
         raise ValueError(f"--ckpt {args.ckpt}: no readable checkpoint ({'; '.join(skipped or [])})")
     return specs
@@ -113,11 +106,9 @@ def eval_configs(args: argparse.Namespace, skipped: list[str] | None = None) -> 
     out = Path(args.out) if args.out else Path("runs/eval") / f"{args.task}-{name}"
     shard = parse_shard(args.shard)
     alone = len(specs) + len(skipped or []) == 1  # one checkpoint: its records in OUT itself
-    configs = [EvalConfig(task=args.task, policy=spec, out=str(out if alone else out / spec.name),
-                          trials=args.trials, seed=args.seed, workers=args.workers, videos=args.videos,
-                          meshcat_html=args.meshcat_html, resume=args.resume, shard=shard,
-                          progress=not args.quiet, time_limit=args.time_limit, batch=args.batch,
-                          log_steps=args.log_steps)
+    held = _held_by(EvalConfig, settings_of(args))
+    configs = [EvalConfig(task=args.task, policy=spec, out=str(out if alone else out / spec.name), resume=args.resume,
+                          shard=shard, progress=not args.quiet, **held)
                for spec in specs]
     return out, configs
 
@@ -133,38 +124,36 @@ def _pool(args: argparse.Namespace):
     return make_pool(args.workers)
 
 
-def run(args: argparse.Namespace) -> int:
+def _merge(args: argparse.Namespace) -> int:
+    from lcdp.eval.merge import merge
     from lcdp.eval.metrics import markdown_table
 
-    if args.command == "merge":
-        from lcdp.eval.merge import merge
+    summary = merge(args.out, args.shards)
+    print(markdown_table(summary))
+    print(json.dumps(summary))
+    return 0
 
-        summary = merge(args.out, args.shards)
-        print(markdown_table(summary))
-        print(json.dumps(summary))
-        return 0
-    if args.threads:
-        import torch
 
-        torch.set_num_threads(args.threads)
-    skipped: list[str] = []
-    out, configs = eval_configs(args, skipped)
-    from lcdp.eval.evaluate import best_of, evaluate, lock_evaluation
-    from lcdp.eval.runner import StopEvaluation
-    from lcdp.policy.checkpoint import CheckpointError
-
-    for error in skipped:
-        print(f"lcdp eval: warning: skipping a checkpoint: {error}", file=sys.stderr)
+def _check_selection(args: argparse.Namespace) -> None:
     if args.select_trials < 0:
         raise ValueError(f"--select-trials must be >= 0, got {args.select_trials}")
     if args.select_trials and parse_shard(args.shard)[1] > 1:
         raise ValueError("--select-trials chooses on all the selection trials at once: it cannot run as a --shard")
+
+
+def _evaluate_all(args, configs: list[EvalConfig], out: Path, skipped: list[str]) -> tuple[list[dict], dict | None]:
+    """Run every evaluation (or choose one on selection trials, then report it): the summaries, and the
+    selected one. A bad checkpoint of several is skipped (added to `skipped`); StopEvaluation passes on,
+    its `running` attribute the folder it stopped in."""
+    from lcdp.eval.evaluate import evaluate, lock_evaluation
+    from lcdp.eval.metrics import markdown_table
+    from lcdp.eval.runner import StopEvaluation
+    from lcdp.policy.checkpoint import CheckpointError
+
     # refuse a second evaluation into these folders before any worker starts; a run's checkpoints are
     # locked through the run's folder (each checkpoint's own folder is made only if it is evaluated)
     locks = [lock_evaluation(configs[0] if len(configs) == 1 else replace(configs[0], out=out))] if configs else []
     pool = _pool(args)
-    summaries = []
-
     running = [out]  # the folder of the evaluation under way
 
     def evaluate_one(config):
@@ -180,40 +169,65 @@ def run(args: argparse.Namespace) -> int:
         print(markdown_table(summary))
         return summary
 
-    selected = None
     try:
         if args.select_trials and len(configs) > 1:
             from lcdp.eval.selection import select_then_report
 
-            selected = select_then_report(args.task, configs, out, args.select_trials, evaluate_one, skipped)
-        else:
-            summaries = [s for s in map(evaluate_one, configs) if s is not None]
+            return [], select_then_report(args.task, configs, out, args.select_trials, evaluate_one, skipped)
+        return [s for s in map(evaluate_one, configs) if s is not None], None
     except StopEvaluation as err:
-        # (from Ray: its task error, a subclass, holds the original as its cause)
-        print(f"lcdp eval: error: {getattr(err, 'cause', None) or err}. The records finished so far are kept in "
-              f"{running[-1]}; "
-              "rerun with --resume to run the rest", file=sys.stderr)
-        return 2
+        err.running = running[-1]
+        raise
     finally:
         pool.shutdown(cancel_futures=True)
         for lock in locks:
             lock.release()
+
+
+def _final(args, out: Path, summaries: list[dict], selected: dict | None, skipped: list[str]) -> dict:
+    """The evaluation's result (the selected checkpoint's, the one checkpoint's, or the best of several),
+    with a line saying where its records are."""
+    from lcdp.eval.evaluate import best_of
+
     if selected is not None:
-        final = selected
-        print(f"chosen checkpoint: {final['best']} (on {args.select_trials} selection trials); reported on "
-              f"{args.trials} others: task success {final['metrics']['task_success']['rate']:.3f}; all: "
+        print(f"chosen checkpoint: {selected['best']} (on {args.select_trials} selection trials); reported on "
+              f"{args.trials} others: task success {selected['metrics']['task_success']['rate']:.3f}; all: "
               f"{out / 'summary.json'}")
-    elif not summaries:
+        return selected
+    if not summaries:
         raise ValueError(f"--ckpt {args.ckpt}: no checkpoint could be evaluated ({'; '.join(skipped)})")
-    elif len(summaries) == 1 and not skipped:
-        final = summaries[0]
+    if len(summaries) == 1 and not skipped:
         print(f"records: {out / 'trials.jsonl'}   summary: {out / 'summary.json'}")
-    else:
-        final = best_of(args.task, summaries, out, skipped)
-        print(f"best checkpoint: {final['best']} (task success {final['metrics']['task_success']['rate']:.3f}, the "
-              f"best of {len(summaries)} on its own trials: biased upward; --select-trials K chooses on other trials); "
-              f"all: {out / 'summary.json'}")
-    print(json.dumps(final))
+        return summaries[0]
+    final = best_of(args.task, summaries, out, skipped)
+    print(f"best checkpoint: {final['best']} (task success {final['metrics']['task_success']['rate']:.3f}, the "
+          f"best of {len(summaries)} on its own trials: biased upward; --select-trials K chooses on other trials); "
+          f"all: {out / 'summary.json'}")
+    return final
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.command == "merge":
+        return _merge(args)
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    skipped: list[str] = []
+    out, configs = eval_configs(args, skipped)
+    from lcdp.eval.runner import StopEvaluation
+
+    for error in skipped:
+        print(f"lcdp eval: warning: skipping a checkpoint: {error}", file=sys.stderr)
+    _check_selection(args)
+    try:
+        summaries, selected = _evaluate_all(args, configs, out, skipped)
+    except StopEvaluation as err:
+        # (from Ray: its task error, a subclass, holds the original as its cause)
+        print(f"lcdp eval: error: {getattr(err, 'cause', None) or err}. The records finished so far are kept in "
+              f"{getattr(err, 'running', out)}; rerun with --resume to run the rest", file=sys.stderr)
+        return 2
+    print(json.dumps(_final(args, out, summaries, selected, skipped)))
     if skipped:
         print(f"lcdp eval: error: {len(skipped)} checkpoint(s) of {args.ckpt} were not evaluated: "
               f"{'; '.join(skipped)}. Fix or remove them and rerun with --resume (the others' records are kept)",

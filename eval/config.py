@@ -1,8 +1,9 @@
 """What one evaluation is: the policy under test (`PolicySpec`) and the run around it (`EvalConfig`).
 
 Both are frozen and built by keyword only, and check their values when built, so a bad setting fails
-with one clear line before any scene or policy is loaded. Importing this module needs neither Drake
-nor torch.
+with one clear line before any scene or policy is loaded. A field named like an `EvalSettings` field
+(eval/settings.py) is that setting: its default comes from there, and `lcdp eval` fills it from its
+option. Importing this module needs neither Drake nor torch.
 """
 
 from __future__ import annotations
@@ -10,9 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-# Trial seeds start here by default: datagen's default seeds count up from 0, so the two never meet
-# for datasets under a million episodes.
-DEFAULT_TRIAL_SEED = 1_000_000
+from lcdp.eval.settings import DEFAULT_TRIAL_SEED, EvalSettings  # noqa: F401 (the default first seed, re-exported)
+
+_DEFAULT = EvalSettings()  # the defaults of the settings both classes share (eval/settings.py documents them)
 
 POLICY_KINDS = ("checkpoint", "expert", "py", "remote")
 EXTERNAL_KINDS = ("py", "remote")  # policies written outside lcdp (eval/external.py)
@@ -25,11 +26,11 @@ class PolicySpec:
     kind: str  # "expert" | "checkpoint" | "py" | "remote"
     ckpt: str | None = None
     target: str | None = None  # py: "MODULE:FACTORY"; remote: "HOST:PORT"
-    timeout: float = 30.0  # remote: seconds the server may take to connect or answer
-    device: str = "cpu"
-    context: int | None = None  # variable-history checkpoints: the context to run
-    n_action_steps: int | None = None  # None: the checkpoint's own
-    verify: int = 0  # past-token verification: samples per replanning, the best match kept
+    timeout: float = _DEFAULT.policy_timeout  # remote: seconds the server may take to connect or answer
+    device: str = _DEFAULT.device
+    context: int | None = _DEFAULT.context  # variable-history checkpoints: the context to run
+    n_action_steps: int | None = _DEFAULT.n_action_steps  # None: the checkpoint's own
+    verify: int = _DEFAULT.verify  # past-token verification: samples per replanning, the best match kept
 
     def __post_init__(self):
         if self.kind not in POLICY_KINDS:
@@ -78,17 +79,17 @@ class EvalConfig:
     task: str
     policy: PolicySpec
     out: str
-    trials: int = 200
-    seed: int = DEFAULT_TRIAL_SEED
-    workers: int = 1
-    videos: int = 0  # trials (the first K) written as videos
-    meshcat_html: int = 0  # trials (the first K) written as Meshcat recordings
+    trials: int = _DEFAULT.trials
+    seed: int = _DEFAULT.seed
+    workers: int = _DEFAULT.workers
+    videos: int = _DEFAULT.videos  # trials (the first K) written as videos
+    meshcat_html: int = _DEFAULT.meshcat_html  # trials (the first K) written as Meshcat recordings
     resume: bool = False
     shard: tuple[int, int] = (0, 1)  # run the trials with index % n == i
     progress: bool = True
-    time_limit: float | None = None  # shorter than the task's, for quick checks only
-    batch: int = 1  # checkpoint policies: trials each worker runs in lockstep, denoiser calls batched
-    log_steps: bool = False  # write each trial's per-step log under out/steps/ (lcdp.eval.steps)
+    time_limit: float | None = _DEFAULT.time_limit  # shorter than the task's, for quick checks only
+    batch: int = _DEFAULT.batch  # checkpoint policies: trials each worker runs in lockstep, denoiser calls batched
+    log_steps: bool = _DEFAULT.log_steps  # write each trial's per-step log under out/steps/ (lcdp.eval.steps)
 
     def __post_init__(self):
         from lcdp.envs import get_task

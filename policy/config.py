@@ -4,10 +4,10 @@ Three views of one definition: the dataclasses below, YAML files (`--config FILE
 `policy:` and `train:`), and the JSON stored inside every checkpoint. Command-line flags override
 YAML values, which override the preset, which overrides the dataclass defaults.
 
-Every knob is defined once, as a dataclass field whose metadata (`knob(...)`) holds its help text,
-its choices and whether `lcdp train` has a flag for it (policy/flags.py generates the flags from
-these fields). Every dataclass validates itself in `validate()`; an unknown key in a YAML file is an
-error that names the key.
+Every knob is defined once, as a dataclass field whose metadata (`knob(...)`, lcdp/settings.py) holds
+its help text, its choices and whether `lcdp train` has a flag for it (policy/flags.py generates the
+flags from these fields). YAML is read by the one loader (`lcdp.settings.load`: types from the fields,
+an unknown key refused naming it and the file). Every dataclass validates itself in `validate()`.
 
 The context cap: `MAX_CONTEXT` (92) is the longest context anywhere: training refuses more, and the
 policy LeafSystem's ring buffer holds that many frames.
@@ -20,12 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import types
-import typing
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
+from ..settings import ConfigError, check_choices, knob, load, read_yaml
 from .window import Window
 
 ARCHS = ("unet_film", "unet_xattn", "dit")
@@ -36,33 +35,10 @@ PREDICTION_TYPES = ("epsilon", "sample")
 MAX_CONTEXT = 92  # THE context cap (the paper's longest): training refuses more; the LeafSystem's ring holds it
 
 
-class ConfigError(ValueError):
-    """A configuration value (from YAML, the command line or a checkpoint) is invalid."""
-
-
-def knob(default: Any = None, help: str = "", *, flag: bool | str = False,
-         choices: tuple | Callable[[], list[str]] | None = None):
-    """A config field with its documentation: `help`, the allowed values (`choices`: a tuple, checked by
-    validate(), or a function giving them for the flag only) and `flag` (True: `lcdp train --field-name`;
-    a string: that flag name). A list default is copied for each instance."""
-    metadata = {"help": help, "flag": flag, "choices": choices}
-    if isinstance(default, list):
-        return field(default_factory=lambda: list(default), metadata=metadata)
-    return field(default=default, metadata=metadata)
-
-
 def _task_names() -> list[str]:
     from ..envs import TASKS  # names only: no scene is built
 
     return TASKS.names()
-
-
-def check_choices(cfg) -> None:
-    """Every field with a tuple of choices holds one of them."""
-    for f in fields(cfg):
-        choices = f.metadata.get("choices")
-        if isinstance(choices, tuple) and getattr(cfg, f.name) not in choices:
-            raise ConfigError(f"{f.name} {getattr(cfg, f.name)!r} is not one of {choices}")
 
 
 def parse_past(spec: str | int, context: int) -> int:
@@ -316,29 +292,13 @@ class RunConfig:
         if unknown:
             raise ConfigError(f"{source}: unknown section(s) {sorted(unknown)} (expected 'policy' and 'train')")
         return cls(
-            policy=_build(PolicyConfig, d.get("policy") or {}, f"{source}: policy"),
-            train=_build(TrainConfig, d.get("train") or {}, f"{source}: train"),
+            policy=load(PolicyConfig, d.get("policy") or {}, f"{source}: policy"),
+            train=load(TrainConfig, d.get("train") or {}, f"{source}: train"),
         )
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> "RunConfig":
-        import yaml
-
-        path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"config file {path} does not exist")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as err:
-            mark = getattr(err, "problem_mark", None)
-            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-            raise ConfigError(f"{path} is not valid YAML{where}: {getattr(err, 'problem', None) or err}; fix the file "
-                              "(RunConfig.write_yaml writes a valid one)") from None
-        except UnicodeDecodeError as err:
-            raise ConfigError(f"{path} is not a text (YAML) file: {err}") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: expected a mapping with sections 'policy' and 'train'")
-        return cls.from_dict(data, str(path))
+        return cls.from_dict(read_yaml(path), str(path))
 
     @classmethod
     def from_json(cls, path: str | Path) -> "RunConfig":
@@ -372,55 +332,6 @@ class RunConfig:
         self.write_yaml(Path(out_dir) / "config.yaml")
         durable.write_json(Path(out_dir) / "config.json", self.to_dict())
 
-def _build(cls, values: dict, source: str):
-    if not isinstance(values, dict):
-        raise ConfigError(f"{source}: expected a mapping, got {type(values).__name__}")
-    names = {f.name for f in fields(cls)}
-    unknown = set(values) - names
-    if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)}; known: {sorted(names)}")
-    hints = typing.get_type_hints(cls)
-    return cls(**{key: _typed(hints[key], value, f"{source}: {key}") for key, value in values.items()})
-
-
-def _plain(text: str) -> bool:
-    """A string that reads as a number or a boolean once its quotes are gone."""
-    if text.strip().lower() in ("true", "false", "yes", "no", "on", "off"):
-        return True
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
-def _typed(hint, value, where: str):
-    """`value` as the field type `hint` asks for. A float field also takes a number written as a
-    string ("1e-3": PyYAML reads an unquoted 1e-3 as a string); anything else of the wrong type is an
-    error naming the key."""
-    options = [t for t in typing.get_args(hint) if t is not type(None)] if typing.get_origin(hint) in (
-        typing.Union, types.UnionType) else [hint]
-    if value is None and len(options) < len(typing.get_args(hint)):
-        return None
-    kind = options[0]
-    if typing.get_origin(kind) is list:
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
-        (item,) = typing.get_args(kind)
-        return [_typed(item, v, f"{where}[{i}]") for i, v in enumerate(value)]
-    if kind is float and isinstance(value, str):
-        try:
-            return float(value)
-        except ValueError:
-            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
-    ok = {bool: (bool,), int: (int,), float: (int, float)}.get(kind)
-    if ok is not None and (not isinstance(value, ok) or (kind is not bool and isinstance(value, bool))):
-        quoted = " (a quoted string: remove the quotes)" if isinstance(value, str) and _plain(value) else ""
-        wanted = {int: "an integer", float: "a number", bool: "true or false"}[kind]
-        raise ConfigError(f"{where}: expected {wanted}, got {value!r}{quoted}")
-    return float(value) if kind is float else value
-
-
 def policy_config_from_dict(d: dict, source: str = "checkpoint") -> PolicyConfig:
     """A stored policy config. Checkpoints written before the normaliser had a floor keep plain min-max."""
-    return _build(PolicyConfig, {"norm_min_half": 0.0, **d}, source)
+    return load(PolicyConfig, {"norm_min_half": 0.0, **d}, source)

@@ -1,4 +1,4 @@
-"""`lcdp train`'s command line, generated from the config dataclasses.
+"""`lcdp train`'s command line, generated from the config dataclasses (by `lcdp.settings.add_flags`).
 
 Every field of PolicyConfig / TrainConfig whose `knob(...)` metadata has a `flag` becomes one option:
 `--field-name` (or the name the metadata gives), its type from the field's annotation, its choices
@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import typing
-from dataclasses import MISSING, Field, fields
+from dataclasses import Field
 from pathlib import Path
 
+from .. import settings
+from ..settings import flag_name  # noqa: F401 (resume.py names a knob's flag)
 from .config import PolicyConfig, RunConfig, TrainConfig
 
 SECTIONS = {"policy": PolicyConfig, "train": TrainConfig}
@@ -25,38 +26,14 @@ SECTIONS = {"policy": PolicyConfig, "train": TrainConfig}
 
 def flag_fields() -> list[tuple[str, Field]]:
     """(section, field) of every config field that has a flag, in declaration order."""
-    return [(section, f) for section, cls in SECTIONS.items() for f in fields(cls) if f.metadata.get("flag")]
-
-
-def flag_name(f: Field) -> str:
-    name = f.metadata["flag"] if isinstance(f.metadata["flag"], str) else f.name.replace("_", "-")
-    return f"--no-{name}" if _default(f) is True else f"--{name}"
-
-
-def _default(f: Field):
-    return f.default_factory() if f.default is MISSING else f.default
-
-
-def _value_type(cls, f: Field) -> type:
-    hint = typing.get_type_hints(cls)[f.name]
-    options = [t for t in typing.get_args(hint) if t is not type(None)]
-    return options[0] if options else hint
+    return [(section, f) for section, cls in SECTIONS.items() for f in settings.flag_fields(cls)]
 
 
 def add_config_arguments(parser: argparse.ArgumentParser) -> None:
-    """One option per config field with a flag."""
-    for section, f in flag_fields():
-        kind, default = _value_type(SECTIONS[section], f), _default(f)
-        meta = f.metadata
-        if kind is bool:
-            parser.add_argument(flag_name(f), dest=f.name, action="store_false" if default else "store_true",
-                                default=None, help=f"turn off: {meta['help']}" if default else meta["help"])
-            continue
-        choices = meta.get("choices")
-        choices = list(choices() if callable(choices) else choices) if choices else None
-        shown = "" if default is None or choices else f" [default: {default}]"
-        parser.add_argument(flag_name(f), dest=f.name, type=kind, choices=choices, default=None,
-                            help=meta["help"] + shown)
+    """One option per config field with a flag, each defaulting to None (the YAML / preset / dataclass
+    value stands unless the flag is given)."""
+    for cls in SECTIONS.values():
+        settings.add_flags(parser, cls, defaults=False)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

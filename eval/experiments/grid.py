@@ -24,25 +24,20 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
+from lcdp.datagen import settings as datagen_settings
+from lcdp.datagen.settings import DatagenSettings
+from lcdp.eval import settings as eval_settings
+from lcdp.eval.settings import DEFAULT_SELECT_TRIALS, EvalSettings
 from lcdp.policy.config import MAX_CONTEXT, PolicyConfig, RunConfig, TrainConfig, parse_past
+from lcdp.settings import check_keys, load, read_yaml, typed
 
 
 def _as_list(value) -> list:
     return list(value) if isinstance(value, (list, tuple)) else [value]
-
-
-@dataclass
-class DataGrid:
-    n: list[int] = field(default_factory=lambda: [48])
-    seed: int = 0
-    images: bool = True
-    workers: int = 1
-    execution_noise: float = 0.0  # m; > 0: DART demos (`lcdp datagen --execution-noise`)
 
 
 # Fields of the training config that the grid itself sets for each cell.
@@ -73,63 +68,17 @@ class TrainGrid:
             raise ValueError("sweep train: `past` is an axis here; remove train.policy.past")
 
 
-def _kind(annotation) -> str:
-    """A field's type as its first name: "float" for `float`, "int" for `int | None`, "list[int]"..."""
-    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
-    return text.split(" | ")[0].strip()
-
-
-_SCALARS = {"int": int, "bool": bool, "str": str}
-
-
 def _config_fields(cls, values, section: str) -> dict:
-    """`values` checked against the fields of `cls`: a known name, not one the grid sets, a value of the
-    field's type. A float written like 1e-3 (a string to YAML 1.1) is read as the number."""
+    """`values` checked against the fields of `cls` (by the one loader's rules, lcdp.settings): a known
+    name, not one the grid sets, a value of the field's type."""
     where = f"sweep train.{section}"
-    if not isinstance(values, dict):
-        raise ValueError(f"{where}: expected a mapping of {cls.__name__} fields, got {type(values).__name__}")
-    kinds = {f.name: _kind(f.type) for f in dataclasses.fields(cls)}
-    checked = {}
-    for name, value in values.items():
-        if name not in kinds:
-            raise ValueError(f"{where}: {cls.__name__} has no field {name!r}; known: {sorted(kinds)}")
+    check_keys(values, {f.name for f in dataclasses.fields(cls)}, where)
+    hints = typing.get_type_hints(cls)
+    for name in values:
         if name in _SET_BY_GRID[section]:
             raise ValueError(f"{where}.{name} is set by the sweep for each cell (an axis, or the cell's "
                              "data, folder, history or seed)")
-        kind, expected = kinds[name], _SCALARS.get(kinds[name])
-        if value is not None and kind == "float" and not isinstance(value, bool):
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{where}.{name}: expected a number, got {value!r}") from None
-        elif value is not None and expected and (not isinstance(value, expected)
-                                                 or (expected is int and isinstance(value, bool))):
-            raise ValueError(f"{where}.{name}: expected {kind}, got {value!r}")
-        checked[name] = value
-    return checked
-
-
-@dataclass
-class EvalGrid:
-    trials: int = 200
-    workers: int = 1
-    checkpoints: str = "all"  # all | latest
-    time_limit: float | None = None
-    batch: int = 1  # trials per worker sampled together (lcdp eval --batch)
-    device: str = "cpu"  # torch device of the evaluated policies
-    verify: list[int] = field(default_factory=lambda: [0])  # past-token verification K per evaluation (0: off)
-    # checkpoints: all -> each run's checkpoint is chosen on this many selection trials, disjoint from the
-    # reporting ones (lcdp eval --select-trials; None: DEFAULT_SELECT_TRIALS; 0: the best on its own trials)
-    select_trials: int | None = None
-
-    def selection_trials(self) -> int:
-        """The selection trials each evaluation of several checkpoints gets (0: none)."""
-        if self.checkpoints != "all":
-            return 0
-        return DEFAULT_SELECT_TRIALS if self.select_trials is None else self.select_trials
-
-
-DEFAULT_SELECT_TRIALS = 50
+    return {name: typed(hints[name], value, f"{where}.{name}") for name, value in values.items()}
 
 
 @dataclass
@@ -156,22 +105,56 @@ _MOVED = {
 }
 
 
-def _build(klass, values: dict, section: str, listed):
+def _build(klass, values: dict, section: str, listed, source: str = "sweep"):
+    """A section of the sweep file as `klass`, by the one loader (lcdp.settings.load); `listed` are its axes."""
     values = dict(values or {})
-    names = {f.name for f in dataclasses.fields(klass)}
-    bad = set(values) - names
     old_keys, where_now = _MOVED.get(section, ((), ""))
-    if bad & set(old_keys):
-        raise ValueError(f"sweep {section}: {sorted(bad & set(old_keys))} are no longer sweep keys; {where_now}")
-    if bad:
-        raise ValueError(f"unknown keys {sorted(bad)} in sweep `{section}` (known: {sorted(names)})")
-    for key in listed:
-        if values.get(key) is not None:
-            values[key] = _as_list(values[key])
-    return klass(**values)
+    moved = sorted(set(values) & set(old_keys) - {f.name for f in dataclasses.fields(klass)})
+    if moved:
+        raise ValueError(f"sweep {section}: {moved} are no longer sweep keys; {where_now}")
+    return load(klass, values, f"{source}: {section}", listed=tuple(listed))
 
 
-def _group(name: str, values, base: dict, eval_grid: EvalGrid) -> Group:
+def _settings_section(cls, values, where: str, keys: list[str], axes: tuple[str, ...]):
+    """A settings dataclass from its section: only `keys`, by the one loader; an axis is a list (its
+    default alone when the section does not set it)."""
+    values = dict(values or {})
+    check_keys(values, keys, where)
+    section = load(cls, values, where, listed=axes)
+    for name in axes:
+        if name not in values:
+            setattr(section, name, [getattr(section, name)])
+    return section
+
+
+def _data_section(values, source: str) -> DatagenSettings:
+    """The sweep's `data:` section: the `DatagenSettings` fields marked as sweep keys (datagen/settings.py)."""
+    cls = datagen_settings.DatagenSettings
+    return _settings_section(cls, values, f"{source}: data", datagen_settings.sweep_keys(cls), ("n",))
+
+
+def _eval_section(values, source: str) -> EvalSettings:
+    """The sweep's `eval:` section: the `EvalSettings` fields marked as sweep keys (eval/settings.py).
+    `select_trials` unset (or null) with `checkpoints: all` is DEFAULT_SELECT_TRIALS; with `latest`, 0."""
+    cls = eval_settings.EvalSettings
+    values = dict(values or {})
+    keys = eval_settings.sweep_keys(cls)
+    old_keys, where_now = _MOVED["eval"]
+    if set(values) & set(old_keys) - set(keys):
+        raise ValueError(f"sweep eval: {sorted(set(values) & set(old_keys))} are no longer sweep keys; {where_now}")
+    check_keys(values, keys, f"{source}: eval")
+    chosen = values.pop("select_trials", None)
+    if chosen is not None and (typed(int, chosen, f"{source}: eval.select_trials") < 0):
+        raise ValueError(f"eval.select_trials must be a whole number >= 0, got {chosen!r}")
+    section = _settings_section(cls, values, f"{source}: eval", keys, eval_settings.axes(cls))
+    if section.checkpoints != "all":
+        section.select_trials = 0
+    else:
+        section.select_trials = DEFAULT_SELECT_TRIALS if chosen is None else chosen
+    return section
+
+
+def _group(name: str, values, base: dict, eval_grid: EvalSettings, source: str) -> Group:
     if not isinstance(values, dict):
         raise ValueError(f"sweep group {name!r}: expected a mapping, got {type(values).__name__}")
     if not name.replace("_", "").isalnum():
@@ -182,8 +165,10 @@ def _group(name: str, values, base: dict, eval_grid: EvalGrid) -> Group:
         merged[section] = {**(base.get(section) or {}), **(grid.get(section) or {})}
     if "past" in grid:
         merged["policy"].pop("past", None)
-    group = Group(name, _build(TrainGrid, merged, f"groups.{name}", _AXES),
-                  verify=_as_list(values.get("verify", eval_grid.verify)), evaluate=bool(values.get("evaluate", True)),
+    where = f"{source}: groups.{name}"
+    group = Group(name, _build(TrainGrid, merged, f"groups.{name}", _AXES, source),
+                  verify=[typed(int, k, f"{where}.verify") for k in _as_list(values.get("verify", eval_grid.verify))],
+                  evaluate=typed(bool, values.get("evaluate", True), f"{where}.evaluate"),
                   encoder_from=values.get("encoder_from"),
                   encoder_checkpoint=values.get("encoder_checkpoint", "latest"))
     if group.encoder_checkpoint not in ("latest", "best"):
@@ -209,38 +194,39 @@ def _claims(values) -> list:
 class SweepConfig:
     task: str
     out: str
-    data: DataGrid = field(default_factory=DataGrid)
+    data: DatagenSettings = field(default_factory=lambda: _data_section({}, "sweep"))
     train: TrainGrid = field(default_factory=TrainGrid)
-    eval: EvalGrid = field(default_factory=EvalGrid)
+    eval: EvalSettings = field(default_factory=lambda: _eval_section({}, "sweep"))
     jobs: int = 1
     groups: list[Group] | None = None  # None: `train` is the one group
     claims: list = field(default_factory=list)  # lcdp.eval.experiments.claims.Claim: judged on the results
+    # settings a command changed after reading the file (key as in the file -> value), recorded with the run
+    overrides: dict = field(default_factory=dict)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SweepConfig":
-        known = {"task", "out", "data", "train", "eval", "jobs", "groups", "claims"}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown sweep config keys {sorted(unknown)} (known: {sorted(known)})")
+    def from_dict(cls, d: dict, source: str = "sweep") -> "SweepConfig":
+        """The sweep a mapping describes (`source`: where it comes from, for the errors)."""
+        check_keys(d, {"task", "out", "data", "train", "eval", "jobs", "groups", "claims"}, source)
         if "task" not in d or "out" not in d:
-            raise ValueError("a sweep config needs `task` and `out`")
+            raise ValueError(f"{source}: a sweep config needs `task` and `out`")
         from lcdp.envs import get_task
 
         get_task(d["task"])  # an unknown task fails here, listing the known ones
-        eval_grid = _build(EvalGrid, d.get("eval"), "eval", ["verify"])
+        eval_grid = _eval_section(d.get("eval"), source)
         groups = d.get("groups")
         if groups is not None and (not isinstance(groups, dict) or not groups):
             raise ValueError("sweep `groups` must be a mapping of group names to their settings")
-        config = cls(task=d["task"], out=str(d["out"]), data=_build(DataGrid, d.get("data"), "data", ["n"]),
-                     train=_build(TrainGrid, d.get("train"), "train", _AXES), eval=eval_grid, jobs=int(d.get("jobs", 1)),
-                     groups=[_group(str(k), v, dict(d.get("train") or {}), eval_grid) for k, v in groups.items()]
+        config = cls(task=d["task"], out=str(d["out"]), data=_data_section(d.get("data"), source),
+                     train=_build(TrainGrid, d.get("train"), "train", _AXES, source), eval=eval_grid,
+                     jobs=typed(int, d.get("jobs", 1), f"{source}: jobs"),
+                     groups=[_group(str(k), v, dict(d.get("train") or {}), eval_grid, source) for k, v in groups.items()]
                      if groups else None, claims=_claims(d.get("claims")))
         config.validate()
         return config
 
     @classmethod
     def load(cls, path: str | Path) -> "SweepConfig":
-        return cls.from_dict(yaml.safe_load(Path(path).read_text()))
+        return cls.from_dict(read_yaml(path), str(path))
 
     def all_groups(self) -> list[Group]:
         return self.groups or [Group(None, self.train, list(self.eval.verify))]
@@ -249,11 +235,10 @@ class SweepConfig:
         """Every cell's training config is valid and every chain resolves, before anything runs."""
         if self.jobs < 1:
             raise ValueError("jobs must be at least 1")
-        if self.eval.checkpoints not in ("all", "latest"):
+        if self.eval.checkpoints not in eval_settings.CHECKPOINTS:
             raise ValueError("eval.checkpoints must be `all` or `latest`")
-        if self.eval.select_trials is not None and (isinstance(self.eval.select_trials, bool) or
-                                                    not isinstance(self.eval.select_trials, int) or
-                                                    self.eval.select_trials < 0):
+        if isinstance(self.eval.select_trials, bool) or not isinstance(self.eval.select_trials, int) or \
+                self.eval.select_trials < 0:
             raise ValueError(f"eval.select_trials must be a whole number >= 0, got {self.eval.select_trials!r}")
         for group in self.all_groups():
             if any(k != 0 and k < 2 for k in group.verify):

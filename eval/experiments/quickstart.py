@@ -23,11 +23,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
-from lcdp.eval.experiments.grid import cell_folder
+from lcdp.eval.experiments.grid import TrainGrid, cell_folder
 from lcdp.eval.experiments.sweep import SweepConfig, cells, datagen_command, dataset_path, run_logged, run_sweep, units
 from lcdp.eval.experiments.claims import Claim, judged
+from lcdp.policy.config import TrainConfig
+from lcdp.settings import check_keys, read_yaml
 
 DEFAULT_TASK = "grasp-return"
 QUICKSTARTS = Path(__file__).with_name("quickstarts")
@@ -48,16 +48,16 @@ class Quickstart:
     claims: tuple[Claim, ...]
     gap_key: str | None  # the dataset info key holding each demo's memory gap
     expected_minutes: float | None
+    batch_given: bool = False  # whether the file sets eval.batch (else: two lockstep chunks per worker)
 
     @classmethod
     def load(cls, path: Path) -> "Quickstart":
-        d = yaml.safe_load(path.read_text())
+        d = read_yaml(path)
         block = d.pop("quickstart", None) or {}
-        unknown = set(block) - {"claims", "gap", "minutes"}
-        if unknown:
-            raise ValueError(f"{path}: unknown quickstart keys {sorted(unknown)} (known: claims, gap, minutes)")
+        check_keys(block, {"claims", "gap", "minutes"}, f"{path}: quickstart")
         claims = tuple(Claim(**c) for c in block.get("claims", []))
-        return cls(SweepConfig.from_dict(d), claims, block.get("gap"), block.get("minutes"))
+        return cls(SweepConfig.from_dict(d, str(path)), claims, block.get("gap"), block.get("minutes"),
+                   "batch" in (d.get("eval") or {}))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -78,38 +78,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "off (default: the quickstart's); give a new --out, a dataset keeps its noise")
 
 
-def configure(args: argparse.Namespace) -> Quickstart:
-    """The built-in quickstart with the command line's overrides applied."""
+def _check(args: argparse.Namespace) -> None:
     for flag in ("trials", "steps", "n", "workers", "seeds"):
         if getattr(args, flag) is not None and getattr(args, flag) < 1:
             raise ValueError(f"--{flag.replace('_', '-')} must be at least 1")
     noise = getattr(args, "execution_noise", None)
     if noise is not None and not (noise >= 0 and math.isfinite(noise)):
         raise ValueError(f"--execution-noise must be a finite number >= 0 (m), got {noise}")
+
+
+def _training_grids(sweep: SweepConfig) -> dict[str, TrainGrid]:
+    """Every stage's training grid, by the prefix its keys have in the sweep file."""
+    return {("train" if g.name is None else f"groups.{g.name}"): g.grid for g in sweep.all_groups()}
+
+
+def configure(args: argparse.Namespace) -> Quickstart:
+    """The built-in quickstart with the command line's overrides applied, each recorded in
+    `sweep.overrides` (sweep-file key -> value; written to OUT/sweep_config.yaml with the run)."""
+    _check(args)
     quickstart = Quickstart.load(quickstart_file(args.task, args.obs))
-    sweep = quickstart.sweep
-    if noise is not None:
-        sweep.data.execution_noise = noise
+    sweep, changes = quickstart.sweep, {}
+    if getattr(args, "execution_noise", None) is not None:
+        sweep.data.execution_noise = changes["data.execution_noise"] = args.execution_noise
     if args.out:
-        sweep.out = str(args.out)
+        sweep.out = changes["out"] = str(args.out)
     if args.n:
-        sweep.data.n = [args.n]
+        sweep.data.n = changes["data.n"] = [args.n]
     if args.workers:
-        sweep.data.workers = sweep.eval.workers = args.workers
-    if args.steps:
-        for grid in {id(g.grid): g.grid for g in sweep.all_groups()}.values():  # every stage's training runs
-            grid.train["steps"] = args.steps
-            grid.train["warmup_steps"] = min(grid.train.get("warmup_steps", 100), args.steps // 5)
-            grid.train["val_every"] = max(1, args.steps // 2)
-    if getattr(args, "seeds", None):
-        for grid in {id(g.grid): g.grid for g in sweep.all_groups()}.values():
-            grid.seeds = list(range(args.seeds))
+        sweep.data.workers = sweep.eval.workers = changes["data.workers"] = changes["eval.workers"] = args.workers
+    for prefix, grid in _training_grids(sweep).items():
+        if args.steps:
+            # the file's warm-up, or TrainConfig's default, at most a fifth of the run
+            warmup = min(grid.train.get("warmup_steps", TrainConfig().warmup_steps), args.steps // 5)
+            for key, value in (("steps", args.steps), ("warmup_steps", warmup), ("val_every", max(1, args.steps // 2))):
+                grid.train[key] = changes[f"{prefix}.train.{key}"] = value
+        if getattr(args, "seeds", None):
+            grid.seeds = changes[f"{prefix}.seeds"] = list(range(args.seeds))
     if args.trials:
-        sweep.eval.trials = args.trials
+        sweep.eval.trials = changes["eval.trials"] = args.trials
     if args.time_limit:
-        sweep.eval.time_limit = args.time_limit
-    # Each cell's trials run in lockstep chunks, two per worker: one batched denoiser call per tick.
-    sweep.eval.batch = max(1, math.ceil(sweep.eval.trials / (2 * sweep.eval.workers)))
+        sweep.eval.time_limit = changes["eval.time_limit"] = args.time_limit
+    if not quickstart.batch_given:
+        # Each cell's trials run in lockstep chunks, two per worker: one batched denoiser call per tick.
+        sweep.eval.batch = changes["eval.batch"] = max(1, math.ceil(sweep.eval.trials / (2 * sweep.eval.workers)))
+    sweep.overrides.update(changes)
     return quickstart
 
 
@@ -172,6 +184,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"quickstart: memory gap G = {gap} frames (the last frame that shows the side -> the first action "
               f"that depends on it); the longest context, T_o = {longest}, "
               f"{'covers it' if longest > gap else 'does NOT cover it'}", flush=True)
+    if sweep.overrides:
+        print("quickstart: settings over the file's (recorded in sweep_config.yaml): "
+              + ", ".join(f"{key} = {value}" for key, value in sweep.overrides.items()), flush=True)
     minutes = f"; about {quickstart.expected_minutes:g} minutes on two cores" if quickstart.expected_minutes else ""
     evaluated = [c for c in cells(sweep) if c.evaluate]
     print(f"quickstart: {len(evaluated)} policies evaluated (T_o = {', '.join(map(str, contexts))}), trained as "

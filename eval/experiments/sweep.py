@@ -57,14 +57,16 @@ from pathlib import Path
 import yaml
 
 from lcdp import durable
-from lcdp.eval.experiments.grid import (Cell, DataGrid, EvalGrid, SweepConfig, TrainGrid, cell_folder,
-                                        cell_run_config, cells, dataset_path, encoder_source)
+from lcdp.eval.experiments.grid import (Cell, SweepConfig, TrainGrid, cell_folder, cell_run_config, cells,
+                                        dataset_path, encoder_source)
 from lcdp.eval.experiments.claims import judged
 from lcdp.eval.metrics import format_p, format_rate
 from lcdp.eval.replicates import format_over_seeds, replicates
 from lcdp.eval.selection import BIASED
+from lcdp.eval.settings import axes, sweep_flags
+from lcdp.settings import command_flags
 
-__all__ = ["Cell", "DataGrid", "EvalGrid", "SweepConfig", "TrainGrid", "cells", "collect", "datagen_command",
+__all__ = ["Cell", "SweepConfig", "TrainGrid", "cells", "collect", "datagen_command",
            "dataset_path", "print_commands", "run_logged", "run_sweep", "units"]
 
 
@@ -85,12 +87,10 @@ def units(config: SweepConfig) -> dict[str, list[Cell]]:
 
 
 def datagen_command(config: SweepConfig, n: int) -> list[str]:
-    d = config.data
-    cmd = ["datagen", config.task, "--n", str(n), "--out", str(dataset_path(config, n)), "--seed", str(d.seed),
-           "--workers", str(d.workers), "--quiet"]
-    if d.execution_noise:
-        cmd += ["--execution-noise", str(d.execution_noise)]
-    return cmd + ([] if d.images else ["--no-images"])
+    """The `lcdp datagen` line of data scale `n`: the sweep's data settings as options (those marked
+    `always`, then those that differ from the defaults: datagen/settings.py)."""
+    always, changed = command_flags(config.data, "sweep")
+    return ["datagen", config.task, "--n", str(n), "--out", str(dataset_path(config, n)), *always, "--quiet", *changed]
 
 
 def write_train_config(config: SweepConfig, cell: Cell, encoder: Path | None = None) -> Path:
@@ -112,22 +112,14 @@ def group_grid(config: SweepConfig, cell: Cell):
 
 
 def eval_command(config: SweepConfig, cell: Cell) -> list[str]:
+    """The cell's `lcdp eval` line: its checkpoints, and the sweep's eval settings as options (those marked
+    `always`, then those that differ from `lcdp eval`'s defaults: eval/settings.py)."""
     e = config.eval
     folder = cell_folder(config, cell)
     ckpt = folder / "train" / ("checkpoints/latest" if e.checkpoints == "latest" else "")
-    cmd = ["eval", config.task, "--ckpt", str(ckpt).rstrip("/"), "--trials", str(e.trials), "--workers",
-           str(e.workers), "--out", str(folder / cell.eval_name), "--quiet", "--resume"]
-    if e.time_limit:
-        cmd += ["--time-limit", str(e.time_limit)]
-    if e.batch > 1:
-        cmd += ["--batch", str(e.batch)]
-    if cell.verify:
-        cmd += ["--verify", str(cell.verify)]
-    if e.selection_trials():
-        cmd += ["--select-trials", str(e.selection_trials())]
-    if e.device != "cpu":
-        cmd += ["--device", e.device]
-    return cmd
+    always, changed = sweep_flags(e, **{name: getattr(cell, name) for name in axes(type(e))})
+    return ["eval", config.task, "--ckpt", str(ckpt).rstrip("/"), *always, "--out", str(folder / cell.eval_name),
+            "--quiet", "--resume", *changed]
 
 
 def _shell(cmd: list[str]) -> str:

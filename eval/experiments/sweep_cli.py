@@ -30,10 +30,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = SweepConfig.load(args.config)
     except (OSError, ValueError) as err:
-        print(f"lcdp sweep: error: {args.config}: {err}", file=sys.stderr)
+        where = "" if str(args.config) in str(err) else f"{args.config}: "  # the loader's errors name the file
+        print(f"lcdp sweep: error: {where}{err}", file=sys.stderr)
         return 2
     if args.out:
-        config.out = args.out
+        config.out = config.overrides["out"] = args.out
     if args.print_commands:
         print("\n".join(print_commands(config, args.config)))
         return 0
