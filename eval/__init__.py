@@ -1,6 +1,7 @@
 """lcdp.eval: closed-loop evaluation in simulation, and what is built on it.
 
-    config.py       PolicySpec, EvalConfig (one evaluation, by keyword)
+    settings.py     EvalSettings: every evaluation setting once (`lcdp eval` options, sweep `eval:` keys)
+    config.py       PolicySpec, EvalConfig (one evaluation, by keyword; defaults from EvalSettings)
     policies.py     the policy systems a PolicySpec names (scripted expert, checkpoint, external)
     external.py     `--policy py:MODULE:FACTORY` / `remote:HOST:PORT` as a policy system
     wire.py         the remote-policy protocol; remote.py its client, serve.py `lcdp serve`

@@ -35,7 +35,7 @@ def _evaluation_options() -> argparse.ArgumentParser:
     a("--out", default=None, help="output folder (default: runs/eval/TASK-POLICY)")
     a("--resume", action="store_true", help="run only the trials not yet recorded in --out")
     a("--shard", default="0/1", help="run the slice i/n of the trials (by trial index)")
-    a("--quiet", action="store_true")
+    a("--quiet", action="store_true", help="no progress bars")
     add_flags(parser, eval_settings.EvalSettings)
     return parser
 

@@ -1,14 +1,14 @@
 """The layering README states, read from the source with `ast` (every import, also those inside
 functions): data flows models <- envs <- datagen <- policy / teleop <- eval, policy and teleop do not
-import each other, the root's utilities (durable, lifetime, settings) import no other lcdp module, and no two
-modules import each other, directly or round a longer loop."""
+import each other, the root's utilities (durable, lifetime, settings) import no other lcdp module, and no
+two modules import each other, directly or round a longer loop."""
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYER = {"models": 0, "durable": 0, "lifetime": 0, "settings": 0, "envs": 1, "datagen": 2, "policy": 3, "teleop": 3, "eval": 4,
-         "cli": 5, "__init__": 5}
+LAYER = {"models": 0, "durable": 0, "lifetime": 0, "settings": 0, "envs": 1, "datagen": 2, "policy": 3, "teleop": 3,
+         "eval": 4, "cli": 5, "__init__": 5}
 NOT_PACKAGE = ("tests", "examples", "build", "dist", "setup.py")
 
 

@@ -18,6 +18,11 @@ its keys replaced (`policy:` and `train:` are merged instead) plus these of its 
                          (the checkpoint its evaluation without verification scored highest, the paper's
                          "best short-context policy"; the source is then evaluated before its users train)
 Without `groups:` the `train:` grid is the one group (its cells' names carry no group prefix).
+
+The other sections are settings dataclasses, documented by their fields' help: `data:` is a
+`DatagenSettings` (datagen/settings.py; `n` an axis), `eval:` an `EvalSettings` (eval/settings.py; the
+fields marked as sweep keys, `verify` an axis). Every section is read by the one loader
+(`lcdp.settings.load`): an unknown key or a value of the wrong type is one line naming it and the file.
 """
 
 from __future__ import annotations

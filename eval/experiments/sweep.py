@@ -39,7 +39,9 @@ Config (YAML; the shipped grids are in eval/experiments/sweeps/):
 `past: short:K` gives the cells with T_o <= K full past prediction (they predict all T_o past
 actions); `policy.min_context` applies to the variable-history cells only.
 
-`groups:` are described in `lcdp.eval.experiments.grid`.
+`groups:` are described in `lcdp.eval.experiments.grid`; the `data:` and `eval:` keys are the fields of
+`DatagenSettings` (datagen/settings.py) and `EvalSettings` (eval/settings.py), whose help `lcdp datagen
+--help` and `lcdp eval TASK --help` print, and the cells' datagen and eval lines are built from them.
 """
 
 from __future__ import annotations
