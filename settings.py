@@ -85,7 +85,7 @@ def check_keys(values, known, where: str) -> None:
         raise ConfigError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
 
 
-def load(cls, values, where: str, *, listed: tuple[str, ...] = (), **fixed):
+def load(cls, values, where: str, /, *, listed: tuple[str, ...] = (), **fixed):
     """`cls(**values)`, each value checked against its field's type. `listed` fields take a value or a
     list of them (an axis: stored as a list of the field's type); `fixed` are passed as they are."""
     check_keys(values, {f.name for f in fields(cls)}, where)

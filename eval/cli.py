@@ -92,7 +92,7 @@ def policy_specs(args: argparse.Namespace, skipped: list[str] | None = None) -> 
         raise ValueError("pass --ckpt PATH (a checkpoint or a training run), or --policy expert")
     from lcdp.policy.checkpoint import list_checkpoints
 
-    held = {k: v for k, v in _held_by(PolicySpec, settings).items() if k != "timeout"}
+    held = _held_by(PolicySpec, settings)  # device, context, n_action_steps, verify
     specs = [PolicySpec(kind="checkpoint", ckpt=str(ckpt), **held) for ckpt in list_checkpoints(args.ckpt, skipped)]
     if not specs:
         raise ValueError(f"--ckpt {args.ckpt}: no readable checkpoint ({'; '.join(skipped or [])})")

@@ -48,6 +48,8 @@ def test_a_setting_added_to_the_eval_settings_reaches_lcdp_eval_sweeps_and_quick
     assert sweep.eval.warm_starts == 2
     cmd = eval_command(sweep, cells(sweep)[0])
     assert cmd[cmd.index("--warm-starts"):][:2] == ["--warm-starts", "2"]
+    parsed = eval_cli.settings_of(parser.parse_args(cmd[1:]))  # the sweep's line, read back by `lcdp eval`
+    assert (parsed.trials, parsed.warm_starts, parsed.select_trials) == (4, 2, sweep.eval.select_trials)
     assert "--warm-starts" not in eval_command(SweepConfig.from_dict(base), cells(SweepConfig.from_dict(base))[0])
     with pytest.raises(ValueError, match="eval.warm_starts: expected int"):
         SweepConfig.from_dict({**base, "eval": {"warm_starts": "many"}})

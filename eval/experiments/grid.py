@@ -30,7 +30,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import typing
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
 
 from lcdp.datagen import settings as datagen_settings
@@ -65,18 +65,19 @@ class TrainGrid:
     policy: dict = field(default_factory=dict)
     train: dict = field(default_factory=dict)
     threads: int | None = None
+    where: InitVar[str] = "sweep: train"  # the file and section, for the errors
 
-    def __post_init__(self):
+    def __post_init__(self, where: str):
         for section, cls in (("policy", PolicyConfig), ("train", TrainConfig)):
-            setattr(self, section, _config_fields(cls, getattr(self, section), section))
+            setattr(self, section, _config_fields(cls, getattr(self, section), f"{where}.{section}"))
         if self.past is not None and "past" in self.policy:
             raise ValueError("sweep train: `past` is an axis here; remove train.policy.past")
 
 
-def _config_fields(cls, values, section: str) -> dict:
+def _config_fields(cls, values, where: str) -> dict:
     """`values` checked against the fields of `cls` (by the one loader's rules, lcdp.settings): a known
     name, not one the grid sets, a value of the field's type."""
-    where = f"sweep train.{section}"
+    section = where.rpartition(".")[2]
     check_keys(values, {f.name for f in dataclasses.fields(cls)}, where)
     hints = typing.get_type_hints(cls)
     for name in values:
@@ -117,7 +118,7 @@ def _build(klass, values: dict, section: str, listed, source: str = "sweep"):
     moved = sorted(set(values) & set(old_keys) - {f.name for f in dataclasses.fields(klass)})
     if moved:
         raise ValueError(f"sweep {section}: {moved} are no longer sweep keys; {where_now}")
-    return load(klass, values, f"{source}: {section}", listed=tuple(listed))
+    return load(klass, values, f"{source}: {section}", listed=tuple(listed), where=f"{source}: {section}")
 
 
 def _settings_section(cls, values, where: str, keys: list[str], axes: tuple[str, ...]):

@@ -171,6 +171,9 @@ def run(args: argparse.Namespace) -> int:
     quickstart = configure(args)
     sweep = quickstart.sweep
     out = Path(sweep.out)
+    if sweep.overrides:
+        print("quickstart: settings over the file's (recorded in sweep_config.yaml): "
+              + ", ".join(f"{key} = {value}" for key, value in sweep.overrides.items()), flush=True)
     for n in sweep.data.n:
         print(f"quickstart: {n} scripted {sweep.task} demos -> {dataset_path(sweep, n)}", flush=True)
         run_logged(datagen_command(sweep, n), out / "sweep.log")
@@ -184,9 +187,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"quickstart: memory gap G = {gap} frames (the last frame that shows the side -> the first action "
               f"that depends on it); the longest context, T_o = {longest}, "
               f"{'covers it' if longest > gap else 'does NOT cover it'}", flush=True)
-    if sweep.overrides:
-        print("quickstart: settings over the file's (recorded in sweep_config.yaml): "
-              + ", ".join(f"{key} = {value}" for key, value in sweep.overrides.items()), flush=True)
     minutes = f"; about {quickstart.expected_minutes:g} minutes on two cores" if quickstart.expected_minutes else ""
     evaluated = [c for c in cells(sweep) if c.evaluate]
     print(f"quickstart: {len(evaluated)} policies evaluated (T_o = {', '.join(map(str, contexts))}), trained as "
