@@ -6,7 +6,7 @@ import argparse
 
 from lcdp.datagen import settings as datagen_settings
 from lcdp.datagen.generate import generate, print_summary
-from lcdp.settings import add_flags, flag_fields
+from lcdp.settings import add_flags, default_of, flag_fields
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,8 +20,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_of(args: argparse.Namespace) -> datagen_settings.DatagenSettings:
+    """The datagen settings the command line gave (their defaults where `args` lacks them)."""
     cls = datagen_settings.DatagenSettings
-    return cls(**{f.name: getattr(args, f.name) for f in flag_fields(cls)})
+    return cls(**{f.name: getattr(args, f.name, default_of(f)) for f in flag_fields(cls)})
 
 
 def run(args: argparse.Namespace) -> int:

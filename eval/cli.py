@@ -15,7 +15,7 @@ from pathlib import Path
 from lcdp.eval import settings as eval_settings
 from lcdp.eval.config import EvalConfig, PolicySpec
 from lcdp.eval.settings import EvalSettings
-from lcdp.settings import add_flags, flag_fields
+from lcdp.settings import add_flags, default_of, flag_fields
 
 
 def _evaluation_options() -> argparse.ArgumentParser:
@@ -71,9 +71,10 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def settings_of(args: argparse.Namespace) -> EvalSettings:
-    """The evaluation settings the command line gave (their defaults where it gave none)."""
+    """The evaluation settings the command line gave (their defaults where it gave none, or where `args`
+    lacks them: a namespace built by hand)."""
     cls = eval_settings.EvalSettings
-    return cls(**{f.name: getattr(args, f.name) for f in flag_fields(cls)})
+    return cls(**{f.name: getattr(args, f.name, default_of(f)) for f in flag_fields(cls)})
 
 
 def _held_by(cls, settings: EvalSettings) -> dict:
