@@ -1,5 +1,7 @@
 """Checkpoints: a directory holding `model.safetensors` (inference weights = EMA, normaliser included)
-and `config.json` (format tag, task spec, policy and train config, step, metrics). No pickle anywhere.
+and `config.json` (format tag, task metadata, observation schema, policy and train config, step,
+metrics). No pickle anywhere. Checkpoints written before the schema was stored get it from their task
+metadata (`ObsSchema.from_meta`).
 
 The `latest` checkpoint also holds the full training state for `--resume`:
 `train_state.safetensors` (raw weights, EMA weights, every AdamW moment, torch RNG states) and
@@ -31,6 +33,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from .. import durable
+from ..envs.spec import ObsSchema
 from .config import ConfigError, policy_config_from_dict
 
 FORMAT = "lcdp-policy/1"
@@ -62,6 +65,7 @@ def save_checkpoint(path: Path, policy, run_config: Mapping[str, Any], step: int
     config = {
         "format": FORMAT,
         "task": policy.task,
+        "schema": policy.schema.to_dict(),
         "policy": dataclasses.asdict(policy.cfg),
         "train": dict(run_config.get("train", {})),
         "step": int(step),
@@ -253,7 +257,7 @@ def load_policy(ckpt_path: str | Path, *, device: str | torch.device = "cpu", ex
             raise CheckpointError(f"checkpoint {d} is a {what} {got!r} policy, but {what} {expected!r} was asked for")
     try:
         cfg = policy_config_from_dict(pcfg, f"{d / CONFIG}: policy")
-        policy = DiffusionPolicy(cfg, task)
+        policy = DiffusionPolicy(cfg, task_metadata(meta))
     except (ConfigError, KeyError, TypeError, ValueError) as err:
         raise CheckpointError(f"{d / CONFIG} does not describe a buildable policy: {err}") from None
     sd = load_state_dict_checked(d)
@@ -271,6 +275,12 @@ def load_policy(ckpt_path: str | Path, *, device: str | torch.device = "cpu", ex
     return policy.to(device).eval()
 
 
+def task_metadata(meta: Mapping[str, Any]) -> dict:
+    """A checkpoint's task metadata with its observation schema (when it stores one), as a policy takes it."""
+    task = dict(meta.get("task") or {})
+    return {**task, "schema": meta["schema"]} if meta.get("schema") is not None else task
+
+
 def _key_diff(expected: Mapping[str, Any], got: Mapping[str, Any]) -> tuple[list[str], list[str]]:
     return sorted(set(expected) - set(got)), sorted(set(got) - set(expected))
 
@@ -283,9 +293,13 @@ def load_encoder_from(policy, ckpt_path: str | Path) -> dict:
         raise CheckpointError("--encoder-from needs an image policy (obs: image); state policies have no encoder")
     if src_cfg.get("obs") != "image":
         raise CheckpointError(f"--encoder-from {d}: that checkpoint is an obs {src_cfg.get('obs')!r} policy without an image encoder")
+    try:
+        src_schema = ObsSchema.from_meta(task_metadata(meta))
+    except ValueError as err:
+        raise CheckpointError(f"--encoder-from {d}: {d / CONFIG} holds no usable observation schema: {err}") from None
     checks = {
-        "cameras": (list(src_task.get("cameras", [])), policy.cameras),
-        "image_shape": (list(src_task.get("image_shape", [])), list(policy.task["image_shape"])),
+        "cameras": (src_schema.cameras, policy.cameras),
+        "image_shape": (list(src_schema.image_shape or []), list(policy.schema.image_shape)),
         "trunk_stride": (src_cfg.get("trunk_stride", 32), policy.cfg.trunk_stride),
     }
     for name, (a, b) in checks.items():
@@ -350,6 +364,13 @@ class CheckpointKeeper:
             except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, TypeError, ValueError) as err:
                 raise CheckpointError(f"{self.index_path} is corrupt ({type(err).__name__}: {err}); it lists the "
                                       "kept checkpoints: restore it, or train into another --out") from None
+
+    @classmethod
+    def resumed(cls, root: Path, keep_top: int, end_steps: set[int], step: int) -> "CheckpointKeeper":
+        """The keeper of a run continuing at `step` (0: a new run): entries past it are dropped."""
+        keeper = cls(root, keep_top, end_steps)
+        keeper.forget_after(step)
+        return keeper
 
     def forget_after(self, step: int) -> None:
         """Drop the entries of steps after `step` (a resumed run validates them again)."""

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
-from .window import Window
+from .window import Past, Window
 
 ARCHS = ("unet_film", "unet_xattn", "dit")
 PRESETS = ("paper", "tiny")
@@ -66,21 +66,11 @@ def check_choices(cfg) -> None:
 
 
 def parse_past(spec: str | int, context: int) -> int:
-    """`full` -> T_o; `short:K` -> K (1 <= K <= T_o). Returns T_p^past."""
-    if isinstance(spec, int):
-        k = spec
-    elif spec == "full":
-        return context
-    elif isinstance(spec, str) and spec.startswith("short:"):
-        try:
-            k = int(spec.split(":", 1)[1])
-        except ValueError:
-            raise ConfigError(f"--past {spec!r}: expected 'full' or 'short:K' with an integer K") from None
-    else:
-        raise ConfigError(f"--past {spec!r}: expected 'full' or 'short:K'")
-    if not 1 <= k <= context:
-        raise ConfigError(f"--past short:{k}: K must be between 1 and the context length {context}")
-    return k
+    """`full` -> T_o; `short:K` -> K (1 <= K <= T_o). Returns T_p^past (window.py's `Past`)."""
+    try:
+        return Past.parse(spec).horizon(context)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 # Preset values. Fields left None in PolicyConfig are filled from here.
@@ -179,8 +169,17 @@ class PolicyConfig:
         return cfg
 
     @property
+    def past_setting(self) -> Past:
+        """`past` parsed ("full" or "short:K" -> Past)."""
+        try:
+            return Past.parse(self.past)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+
+    @property
     def past_horizon(self) -> int:
-        return parse_past(self.past, self.context)
+        """T_p^past: the most past actions a chunk predicts."""
+        return parse_past(self.past_setting, self.context)
 
     @property
     def max_horizon(self) -> int:

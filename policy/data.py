@@ -10,6 +10,7 @@ read in about 2 s, where decompressing the zarr chunks each window touches costs
 an end-to-end tiny training step); larger datasets are read from the zarr arrays per window, only
 the frames the window needs.
 
+`BatchLoader` gives step i's batch (threads may load the next ones ahead).
 Randomness is a pure function of (seed, step, stream): `step_rng(seed, step, stream)`. The batch a
 step trains on, its random crops, its context length m and its diffusion noise therefore do not
 depend on what ran before, which makes `--resume` exact and lets loader threads work ahead.
@@ -20,6 +21,8 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
 
@@ -27,6 +30,7 @@ import numpy as np
 import torch
 
 from ..datagen.dataset import Dataset
+from ..envs.spec import ObsSchema
 from .config import ConfigError
 from .encoder import center_crop_offsets
 from .window import Window
@@ -47,6 +51,14 @@ def torch_generator(seed: int, step: int, stream: int, rank: int = 0) -> torch.G
     g = torch.Generator()
     g.manual_seed(s)
     return g
+
+
+def diffusion_noise(seed: int, step: int, rank: int, shape: tuple, n_timesteps: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The noise (shape) and the diffusion timesteps (one per window) of a step's batch on a rank."""
+    g = torch_generator(seed, step, STREAM_NOISE, rank)
+    noise = torch.randn(shape, generator=g)
+    t = torch.randint(0, n_timesteps, (shape[0],), generator=g)
+    return noise, t
 
 
 # --------------------------------------------------------------------------- variable history
@@ -103,13 +115,42 @@ def split_episodes(n: int, val_ratio: float, seed: int) -> tuple[list[int], list
     return sorted(perm[n_val:].tolist()), sorted(perm[:n_val].tolist())
 
 
+def dataset_schema(ds: Dataset) -> ObsSchema:
+    """The observation schema `ds` stores (or, written before schemas were stored, the one its dims give)."""
+    try:
+        return ObsSchema.from_meta(ds.attrs)
+    except ValueError as err:
+        raise ConfigError(f"dataset {ds.path}: {err}") from None
+
+
+def check_schema(ds: Dataset, keys: list[str]) -> ObsSchema:
+    """The dataset's observation schema, after checking that its arrays `keys` have the per-frame shapes
+    (and its cameras the dtype) the schema states."""
+    schema = dataset_schema(ds)
+    for key in keys:
+        if key != "action" and key not in schema:
+            raise ConfigError(f"dataset {ds.path}: its observation schema has no key {key!r} (it has "
+                              f"{', '.join(schema.obs)})")
+        want = schema.shape_of(key)
+        dtype = schema[key].dtype if key != "action" and schema.is_rgb(key) else None
+        arr = ds.array(key)
+        if tuple(arr.shape[1:]) != tuple(want) or (dtype and str(arr.dtype) != dtype):
+            raise ConfigError(f"dataset {ds.path} does not match its observation schema: data/{key} frames are "
+                              f"{tuple(arr.shape[1:])} {arr.dtype}, the schema says {tuple(want)}"
+                              f"{' ' + dtype if dtype else ''}")
+    return schema
+
+
 def check_dataset(ds: Dataset, needed: list[str], context: int, task: str | None) -> None:
+    """Refuse a dataset that lacks a key the policy needs, whose arrays do not have the shapes and dtypes
+    its observation schema states, of another task than `task`, or without an episode of `context` frames."""
     missing = [k for k in needed if k not in ds.keys]
     if missing:
         raise ConfigError(
             f"dataset {ds.path} lacks data/{', data/'.join(missing)}, which this policy needs "
             f"(it needs {', '.join(needed)}; the dataset has {', '.join(ds.keys) or 'nothing'})"
         )
+    check_schema(ds, needed)
     if task is not None and ds.attrs.get("task") != task:
         raise ConfigError(f"--task {task} but dataset {ds.path} holds task {ds.attrs.get('task')!r}")
     longest = int(ds.episode_lengths().max()) if ds.n_episodes else 0
@@ -145,18 +186,20 @@ class WindowSource:
     """Windows over a set of episodes; `load` builds a numpy batch. `past_horizon` is the policy's
     T_p^past (`PolicyConfig.past_horizon`): a window of m frames is `Window.of(m, past_horizon)`, which
     is `PolicyConfig.window(m)`. `images`: the image arrays to read (`resident_images`; default the
-    dataset's zarr arrays)."""
+    dataset's zarr arrays). Which keys are camera frames, and their size, is the dataset's observation
+    schema (`check_schema`: a dataset whose arrays disagree with it is refused)."""
 
     def __init__(self, ds: Dataset, episodes: list[int], obs_keys: list[str], past_horizon: int,
                  crop: tuple[int, int] | None = None, image_emb: np.ndarray | None = None,
                  images: dict | None = None):
         self.ds = ds
         self.obs_keys = list(obs_keys)
-        self.image_keys = [k for k in obs_keys if k.endswith("_image")]
+        schema = check_schema(ds, self.obs_keys + ["action"])
+        self.image_keys = [k for k in obs_keys if schema.is_rgb(k)]
         self.past_horizon = past_horizon
         self.crop = crop
         self.image_emb = image_emb  # all frames' cached image features, or None
-        low = [k for k in obs_keys if not k.endswith("_image")] + ["action"]
+        low = [k for k in obs_keys if not schema.is_rgb(k)] + ["action"]
         self.low = {k: np.asarray(ds.array(k)[:], dtype=np.float32) for k in low}
         if image_emb is not None:
             self.images = {}
@@ -172,8 +215,7 @@ class WindowSource:
         self.end = np.concatenate(ends) if ends else np.zeros(0, np.int64)
         self.k = np.concatenate(ks) if ks else np.zeros(0, np.int64)
         if self.image_keys and image_emb is None:
-            h, w = ds.array(self.image_keys[0]).shape[1:3]
-            self.image_hw = (h, w)
+            self.image_hw = tuple(schema.image_shape[:2])
 
     def __len__(self) -> int:
         return len(self.k)
@@ -220,6 +262,39 @@ class WindowSource:
         return out
 
 
+class BatchLoader:
+    """Step i's batch on this rank: context length m (shared by all ranks), windows and crops (per rank),
+    each a pure function of (seed, step); with `workers` threads, the next batches load ahead."""
+
+    def __init__(self, src: "WindowSource", cfg, rank: int = 0, world: int = 1):
+        tc, pc = cfg.train, cfg.policy
+        self.src, self.tc, self.rank = src, tc, rank
+        self.per_rank = tc.batch_size // world
+        self.random_crop = not tc.freeze_encoder
+        self.schedule = HistorySchedule(tc.history, pc.context, pc.min_context, tc.steps, tc.sprinkle_p)
+        self.pool = ThreadPoolExecutor(tc.workers) if tc.workers > 0 else None
+        self.pending: deque = deque()
+
+    def spec(self, step: int) -> dict:
+        m = self.schedule.sample(step_rng(self.tc.seed, step, STREAM_HISTORY), step)
+        return self.src.draw(step_rng(self.tc.seed, step, STREAM_BATCH, self.rank), self.per_rank, m, self.random_crop)
+
+    def batch(self, step: int) -> dict:
+        if self.pool is None:
+            return self.src.load(self.spec(step))
+        pending = self.pending
+        while len(pending) < self.tc.workers + 1 and (not pending or pending[-1][0] + 1 < self.tc.steps):
+            s = pending[-1][0] + 1 if pending else step
+            pending.append((s, self.pool.submit(lambda s=s: self.src.load(self.spec(s)))))
+        s, fut = pending.popleft()
+        assert s == step
+        return fut.result()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
 def to_torch(batch: dict, device: torch.device) -> dict:
     out = {}
     for k, v in batch.items():
@@ -256,7 +331,7 @@ def compute_image_embeddings(policy, ds: Dataset, device: torch.device, chunk: i
     n = ds.n_frames
     out = np.empty((n, policy.image_feature_dim), dtype=np.float32)
     ch, cw = policy.crop
-    arrays = {f"{c}_image": ds.array(f"{c}_image") for c in policy.cameras}
+    arrays = {k: ds.array(k) for k in policy.schema.rgb_keys}
     for lo in range(0, n, chunk):
         hi = min(n, lo + chunk)
         imgs = {}

@@ -11,6 +11,11 @@ The action chunk: P = min(m, T_p^past) past actions, the last of which is the ac
 observed frame, then the future; length `horizon_for(P)` (see window.py). `action_start(m)` is the
 index of the action to execute first (P - 1); `n_action_steps` (8) of them are executed per replan.
 All three come from `cfg.window(m)` (window.py), as the training sampler's and the LeafSystem's do.
+
+Words: `task` here is the task metadata (a dict: `TaskSpec.to_meta()` as a dataset's attributes or a
+checkpoint's config hold it; "task" inside it is the task's name); `schema` is its `ObsSchema`
+(envs/spec.py: every observation key's shape, dtype and kind, and the action width), from which the
+policy takes its cameras, image size and vector widths.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch
 import torch.nn as nn
 from diffusers import DDIMScheduler, DDPMScheduler
 
+from ..envs.spec import ObsSchema
 from .config import PolicyConfig
 from .denoisers import DiT, build_denoiser
 from .encoder import ImageEncoder, crop_tensor_center
@@ -74,17 +80,21 @@ class Normalizer(nn.Module):
 
 
 def task_spec_from_attrs(attrs: Mapping[str, Any]) -> dict:
-    """The part of a dataset's task metadata a policy needs (and stores in its checkpoint)."""
+    """The part of a dataset's task metadata a policy needs (and stores in its checkpoint), with its
+    observation schema (the stored one, or for a dataset written before schemas were stored, the one
+    its dims, cameras and image shape give)."""
     for key in ("task", "dims"):
         if key not in attrs:
             raise ValueError(f"dataset attributes lack {key!r}; cannot tell the task's shapes")
+    schema = ObsSchema.from_meta(attrs)
     return {
         "task": attrs["task"],
         "dims": {k: (int(v) if v is not None else None) for k, v in dict(attrs["dims"]).items()},
-        "cameras": list(attrs.get("cameras", ["overhead", "wrist"])),
-        "image_shape": list(attrs.get("image_shape", [128, 128, 3])),
+        "cameras": schema.cameras,
+        "image_shape": list(schema.image_shape or attrs.get("image_shape") or []),
         "fps": attrs.get("fps", 10),
         "modes": list(attrs.get("modes", [])),
+        "schema": schema.to_dict(),
     }
 
 
@@ -97,20 +107,21 @@ def registered_task_spec(name: str) -> dict:
 
 
 class DiffusionPolicy(nn.Module):
+    """task: the task metadata (see the module docstring); its `schema` entry, when there, is the
+    observation schema, else the one its dims, cameras and image shape give."""
+
     def __init__(self, cfg: PolicyConfig, task: Mapping[str, Any]):
         super().__init__()
         self.cfg = cfg.resolved()
-        self.task = dict(task)
+        self.schema = ObsSchema.from_meta(task)
+        self.task = {k: v for k, v in task.items() if k != "schema"}
         cfg = self.cfg
-        dims = self.task["dims"]
-        self.action_dim = int(dims["action"])
-        self.proprio_dim = int(dims["proprio"])
-        self.cameras = list(self.task["cameras"])
+        self.action_dim = self.schema.action_dim
+        self.proprio_dim = self.schema.dim("proprio")
+        self.cameras = self.schema.cameras
         norm_dims = {"action": self.action_dim, "proprio": self.proprio_dim}
         if cfg.obs == "state":
-            if not dims.get("state"):
-                raise ValueError(f"task {self.task['task']!r}: obs 'state' needs dims['state'] (pass --data)")
-            self.state_dim = int(dims["state"])
+            self.state_dim = self._state_dim("obs 'state'")
             norm_dims["state"] = self.state_dim
             self.encoder = None
             self.image_feature_dim = 0
@@ -120,15 +131,13 @@ class DiffusionPolicy(nn.Module):
                                         cfg.trunk_stride)
             self.image_feature_dim = self.encoder.out_dim
             self.frame_dim = self.image_feature_dim + self.proprio_dim
-            h, w = self.task["image_shape"][:2]
+            h, w = self.schema.image_shape[:2]
             self.crop = tuple(cfg.crop_shape) if cfg.crop_shape else (round(h * 7 / 8), round(w * 7 / 8))
             if self.crop[0] > h or self.crop[1] > w:
                 raise ValueError(f"crop {self.crop} is larger than the images {h}x{w}")
         self.state_head = None
         if cfg.state_aux > 0:
-            if not dims.get("state"):
-                raise ValueError(f"task {self.task['task']!r}: state_aux needs dims['state'] (pass --data)")
-            self.state_dim = int(dims["state"])
+            self.state_dim = self._state_dim("state_aux")
             norm_dims["state"] = self.state_dim
             self.state_head = nn.Linear(self.image_feature_dim, self.state_dim)
         self.normalizer = Normalizer(norm_dims, cfg.norm_min_half)
@@ -137,6 +146,11 @@ class DiffusionPolicy(nn.Module):
                      clip_sample=True, prediction_type=cfg.prediction_type)
         self.train_scheduler = DDPMScheduler(**sched, variance_type="fixed_small")
         self.sample_scheduler = DDIMScheduler(**sched, set_alpha_to_one=True, steps_offset=0)
+
+    def _state_dim(self, needed_by: str) -> int:
+        if "state" not in self.schema:
+            raise ValueError(f"task {self.task['task']!r}: {needed_by} needs dims['state'] (pass --data)")
+        return self.schema.dim("state")
 
     # ----------------------------------------------------------------- sizes
     def param_counts(self) -> dict[str, int]:
@@ -170,13 +184,28 @@ class DiffusionPolicy(nn.Module):
             state = self.normalizer.normalize("state", obs["state"].to(torch.float32))
             return torch.cat([state, proprio], dim=-1)
         if image_emb is None:
-            image_emb = self.image_features({f"{c}_image": obs[f"{c}_image"] for c in self.cameras})
+            image_emb = self.image_features({k: obs[k] for k in self.schema.rgb_keys})
         return torch.cat([image_emb.to(proprio.dtype), proprio], dim=-1)
 
+    def embed_windows(self, windows: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Windows of frames, B x m x ... per key (images already cropped, or `image_emb`: their cached
+        features) -> the B x m x frame_dim embeddings, and the (B*m) x image_feature_dim image features
+        (None for a state policy)."""
+        b, m = windows["proprio"].shape[:2]
+        flat = {k: windows[k].reshape(b * m, *windows[k].shape[2:]) for k in self.training_keys() if k in windows}
+        image_emb = windows.get("image_emb")
+        if image_emb is not None:
+            image_emb = image_emb.reshape(b * m, -1)
+        elif self.encoder is not None:
+            image_emb = self.image_features({k: flat[k] for k in self.schema.rgb_keys})
+        return self.frame_embedding(flat, image_emb).reshape(b, m, self.frame_dim), image_emb
+
     def obs_keys(self) -> list[str]:
+        """The observation keys this policy reads per frame (of its schema): cameras and proprio, or state
+        and proprio."""
         if self.cfg.obs == "state":
             return ["state", "proprio"]
-        return [f"{c}_image" for c in self.cameras] + ["proprio"]
+        return self.schema.rgb_keys + ["proprio"]
 
     def training_keys(self) -> list[str]:
         """What a training window holds per frame: the observation, and the state the auxiliary head
@@ -191,10 +220,13 @@ class DiffusionPolicy(nn.Module):
             if k not in obs:
                 raise KeyError(f"observation lacks {k!r} (this policy needs {self.obs_keys()})")
             v = torch.as_tensor(np.asarray(obs[k]) if not isinstance(obs[k], torch.Tensor) else obs[k])
-            is_img = k.endswith("_image")
+            is_img = self.schema.is_rgb(k)
             nd = 3 if is_img else 1
             if v.dim() < nd:
                 raise ValueError(f"observation {k!r} has shape {tuple(v.shape)}")
+            if not is_img and v.shape[-1] != self.schema.dim(k):
+                raise ValueError(f"observation {k!r} has {v.shape[-1]} entries per frame, the policy's schema says "
+                                 f"{self.schema.dim(k)}")
             this = tuple(v.shape[: v.dim() - nd])
             if shape is None:
                 shape = this
@@ -233,23 +265,14 @@ class DiffusionPolicy(nn.Module):
         batch: `action` B x L x A (raw units), `past` (int P), and per frame B x m x ...: `proprio`
         plus either cropped images / `state`, or `image_emb` (B x m x image_feature_dim, cached).
         """
-        action = batch["action"]
-        b, m = batch["proprio"].shape[:2]
-        flat = {k: v.reshape(b * m, *v.shape[2:]) for k, v in batch.items()
-                if k in ("proprio", "state", "overhead_image", "wrist_image")}
-        image_emb = batch.get("image_emb")
-        if image_emb is not None:
-            image_emb = image_emb.reshape(b * m, -1)
-        elif self.encoder is not None:
-            image_emb = self.image_features({f"{c}_image": flat[f"{c}_image"] for c in self.cameras})
-        frames = self.frame_embedding(flat, image_emb).reshape(b, m, self.frame_dim)
-        x0 = self.normalizer.normalize("action", action)
+        frames, image_emb = self.embed_windows(batch)
+        x0 = self.normalizer.normalize("action", batch["action"])
         noisy = self.train_scheduler.add_noise(x0, noise, timesteps)
         pred = self.denoise(noisy, timesteps, frames, int(batch["past"]))
         target = noise if self.cfg.prediction_type == "epsilon" else x0
         out = {"diffusion": torch.mean((pred - target) ** 2)}
         if self.state_head is not None:
-            state = self.normalizer.normalize("state", flat["state"].to(torch.float32))
+            state = self.normalizer.normalize("state", batch["state"].flatten(0, 1).to(torch.float32))
             out["state"] = torch.mean((self.state_head(image_emb.to(torch.float32)) - state) ** 2)
         return out
 
@@ -307,20 +330,28 @@ class DiffusionPolicy(nn.Module):
         return out[0] if unbatched else out
 
     @torch.no_grad()
+    def predict_windows(self, windows: Mapping[str, torch.Tensor], *, generator: torch.Generator | None = None,
+                        noise: torch.Tensor | None = None, num_inference_steps: int | None = None,
+                        raw: bool = False) -> torch.Tensor:
+        """Action chunks (B x L x A) of a batch of windows as `embed_windows` takes them (what training's
+        validation and `predict_action` both call)."""
+        frames, _ = self.embed_windows(windows)
+        return self.predict_from_embeddings(frames, generator=generator, noise=noise,
+                                            num_inference_steps=num_inference_steps, raw=raw)
+
+    @torch.no_grad()
     def predict_action(self, obs_window: Mapping[str, Any], *, generator: torch.Generator | None = None,
                        noise: torch.Tensor | None = None, num_inference_steps: int | None = None) -> torch.Tensor:
         """Action chunk from an observation window: each key m x ... (oldest first) or B x m x ...
 
         Equivalent to encode_frame on every frame, then predict_from_embeddings.
         """
-        key = self.obs_keys()[0]
-        batched = np.ndim(obs_window[key]) == (5 if key.endswith("_image") else 3)
-        emb = self.encode_frame(obs_window)
-        if not batched:
-            emb = emb[None]
+        flat, lead = self._as_tensors(obs_window, 0)
+        batched = len(lead) == 2
+        windows = {k: v.reshape(*(lead if batched else (1, *lead)), *v.shape[1:]) for k, v in flat.items()}
         if noise is not None and not batched and noise.dim() == 2:
             noise = noise[None]
-        out = self.predict_from_embeddings(emb, generator=generator, noise=noise, num_inference_steps=num_inference_steps)
+        out = self.predict_windows(windows, generator=generator, noise=noise, num_inference_steps=num_inference_steps)
         return out[0] if not batched else out
 
     # ----------------------------------------------------------------- encoder freezing

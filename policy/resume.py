@@ -19,7 +19,8 @@ import json
 from pathlib import Path
 
 from .. import durable
-from .checkpoint import CONFIG, CheckpointError
+from ..envs.spec import ObsSchema
+from .checkpoint import CONFIG, CheckpointError, task_metadata
 from .config import ConfigError, PolicyConfig, RunConfig, policy_config_from_dict
 
 RUN_FILES = ("config.yaml", "config.json", "metrics.csv", "checkpoints")
@@ -79,6 +80,11 @@ def check_resume(state_dir: Path, cfg: RunConfig, task: dict, out: Path) -> None
                 f"--resume: dataset {cfg.train.data} holds {key} {task.get(key)!r}, but the run in {out} was trained "
                 f"on {key} {stored_task.get(key)!r} (dataset {meta.get('train', {}).get('data')}); resume with that "
                 "--data, or train into another --out")
+    differences = ObsSchema.from_meta(task_metadata(meta)).differences(ObsSchema.from_meta(task))
+    if differences:
+        raise ConfigError(f"--resume: dataset {cfg.train.data} has another observation schema than the run in {out} "
+                          f"was trained on ({'; '.join(f'trained {d}' for d in differences)}); resume with that "
+                          "--data, or train into another --out")
     stored = meta.get("policy") or {}
     asked = _jsonable(dataclasses.asdict(cfg.policy))
     run_json = out / "config.json"

@@ -13,18 +13,20 @@ from pathlib import Path
 import numpy as np
 
 from ..datagen.dataset import DatasetWriter
+from ..envs.spec import TaskSpec
+
+
+def synthetic_spec(task: str = "push-return", image_size: int = 128, proprio: int = 2, action: int = 2,
+                   state: int = 5) -> TaskSpec:
+    """The TaskSpec of a synthetic dataset: two modes, 10 fps, the usual two cameras at image_size."""
+    return TaskSpec(name=task, modes=("left", "right"), fps=10, time_limit=10.0,
+                    dims={"proprio": proprio, "action": action, "state": state},
+                    image_shape=(image_size, image_size, 3), scene_version="synthetic-1")
 
 
 def task_meta(task: str = "push-return", image_size: int = 128, proprio: int = 2, action: int = 2, state: int = 5) -> dict:
-    return {
-        "task": task,
-        "modes": ["left", "right"],
-        "fps": 10,
-        "dims": {"proprio": proprio, "action": action, "state": state},
-        "cameras": ["overhead", "wrist"],
-        "image_shape": [image_size, image_size, 3],
-        "scene_version": "synthetic-1",
-    }
+    """The task metadata (and observation schema) a synthetic dataset's attributes hold."""
+    return synthetic_spec(task, image_size, proprio, action, state).to_meta()
 
 
 def _render(pos: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:

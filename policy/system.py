@@ -1,6 +1,8 @@
 """`DiffusionPolicySystem`: a diffusion policy as a Drake LeafSystem, for simulation and hardware alike.
 
-Ports: inputs `overhead_image`, `wrist_image` (ImageRgba8U) and `proprio` for image policies, or
+Ports: one input per observation key the policy reads (`policy.obs_keys()`, typed by its
+`ObsSchema`: an ImageRgba8U port per camera, `<camera>_image`, and a vector port per low-dim key,
+`proprio` and `state`, of the schema's width): the cameras and `proprio` for image policies, or
 `state` and `proprio` for state policies; output `action`.
 
 All mutable state lives in the context, updated by one periodic event at the policy rate:
@@ -104,6 +106,7 @@ class DiffusionPolicySystem(LeafSystem):
         self.frame_dim = int(policy.frame_dim)
         self.action_dim = int(policy.action_dim)
         self.obs_keys = list(policy.obs_keys())
+        self.schema = policy.schema
         self.encoded_frames = 0  # diagnostics only (frames encoded in this process)
         # frames kept unencoded between replans: the next window holds the newest m, the new one included
         self._keep = frames_per_replan(self.context_length, self.n_action_steps) - 1
@@ -111,11 +114,10 @@ class DiffusionPolicySystem(LeafSystem):
 
         self._inputs = {}
         for key in self.obs_keys:
-            if key.endswith("_image"):
+            if self.schema.is_rgb(key):
                 self._inputs[key] = self.DeclareAbstractInputPort(key, AbstractValue.Make(ImageRgba8U()))
             else:
-                dim = policy.proprio_dim if key == "proprio" else policy.state_dim
-                self._inputs[key] = self.DeclareVectorInputPort(key, dim)
+                self._inputs[key] = self.DeclareVectorInputPort(key, self.schema.dim(key))
         a = self.action_dim
         self._ring = self.DeclareDiscreteState(MAX_CONTEXT * self.frame_dim)
         self._count = self.DeclareDiscreteState(1)
@@ -151,7 +153,7 @@ class DiffusionPolicySystem(LeafSystem):
         frame = {}
         for key, port in self._inputs.items():
             value = port.Eval(context)
-            frame[key] = np.array(value.data[:, :, :3]) if key.endswith("_image") else np.asarray(value, np.float32)
+            frame[key] = np.array(value.data[:, :, :3]) if self.schema.is_rgb(key) else np.asarray(value, np.float32)
         if self.on_frame is not None:
             self.on_frame(frame)
         return frame

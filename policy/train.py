@@ -1,7 +1,11 @@
 """`lcdp train`: train a diffusion policy on an lcdp dataset.
 
-One plain loop (nanoGPT style): draw the step's context length m, draw and load a batch, one AdamW
-step, the EMA update, logging, and every `--val-every` steps validation + checkpoints. Runs the same
+One plain loop (nanoGPT style, `train`): per step the learning rate, a batch (`BatchLoader`: the
+step's context length m, its windows and crops), one AdamW step and the EMA update (`train_step`),
+a metrics row (`Progress`), and every `--val-every` steps validation (validation.py) and the
+checkpoints (`validate_and_keep`). What the loop needs is built before it: the ranks
+(`start_ranks`), the dataset (`open_dataset`), the policy (`build_policy`), the window sources
+(`window_sources`) and the optimiser state (`Optimisation`). Runs the same
 under `torchrun` (DistributedDataParallel; NCCL on GPUs, gloo on CPU): every rank draws its own part
 of the global batch from its own random stream, all ranks share m; rank 0 validates and writes.
 
@@ -24,26 +28,27 @@ instead of images (`--no-embedding-cache` computes the same frozen embeddings on
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
 import sys
 import time
-from collections import deque
-from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from .. import durable
 from .checkpoint import CheckpointError
 from .config import ConfigError, RunConfig
 from .flags import add_arguments, build_config
-from .resume import check_resume, run_state, tidy, trim_metrics
+from .resume import check_resume, run_state, tidy
+from .train_log import MetricsLog
+from .validation import end_steps, fixed_windows, validate, validation_windows
 
-__all__ = ["add_arguments", "build_config", "dry_run", "run", "train", "train_from_argv"]
+__all__ = ["add_arguments", "build_config", "dry_run", "run", "train", "train_from_argv", "MetricsLog",
+           "validation_windows"]
+
 
 def dry_run(cfg: RunConfig) -> dict:
     from .policy import DiffusionPolicy
@@ -72,12 +77,6 @@ def lr_at(step: int, cfg) -> float:
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
 
 
-def end_steps(total: int, keep_end: int) -> set[int]:
-    """`keep_end` evenly spaced steps ending at `total`, spaced by 5% of the run."""
-    d = max(1, total // 20)
-    return {total - i * d for i in range(keep_end) if total - i * d > 0}
-
-
 def _device(name: str, local_rank: int) -> torch.device:
     if name == "auto":
         return torch.device(f"cuda:{local_rank}") if torch.cuda.is_available() else torch.device("cpu")
@@ -89,131 +88,43 @@ def _device(name: str, local_rank: int) -> torch.device:
     return dev
 
 
-class MetricsLog:
-    FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "state_mse", "samples_per_s", "elapsed_s"]
+# --------------------------------------------------------------------------- setup
+@dataclass(frozen=True)
+class Ranks:
+    """This process's place in the run: world size, rank, and the device it trains on."""
 
-    def __init__(self, path: Path, resume: bool, start: int = 0):
-        self.path = path
-        new = not (resume and path.is_file())
-        if not new:
-            trim_metrics(path, start, self.FIELDS)
-        self.f = open(path, "w" if new else "a", newline="")
-        self.w = csv.DictWriter(self.f, fieldnames=self.FIELDS)
-        if new:
-            self.w.writeheader()
-        self.tb = None
-        try:
-            from torch.utils.tensorboard import SummaryWriter  # only if tensorboard is installed
+    world: int
+    rank: int
+    device: torch.device
 
-            self.tb = SummaryWriter(str(path.parent / "tb"))
-        except Exception:
-            self.tb = None
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
 
-    def write(self, row: dict) -> None:
-        self.w.writerow({k: row.get(k, "") for k in self.FIELDS})
-        self.f.flush()
-        if self.tb is not None:
-            for k, v in row.items():
-                if k != "step" and isinstance(v, (int, float)):
-                    self.tb.add_scalar(k, v, row["step"])
+    def barrier(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
 
-    def close(self) -> None:
-        self.f.close()
-        if self.tb is not None:
-            self.tb.close()
+            dist.barrier()
 
 
-def _draw_noise(seed, step, rank, shape, n_timesteps):
-    from .data import STREAM_NOISE, torch_generator
-
-    g = torch_generator(seed, step, STREAM_NOISE, rank)
-    noise = torch.randn(shape, generator=g)
-    t = torch.randint(0, n_timesteps, (shape[0],), generator=g)
-    return noise, t
-
-
-def validation_windows(tc, num_inference_steps: int, available: int) -> tuple[int, int]:
-    """(loss windows, action-matching windows) per validation: the configured counts, scaled down so that
-    the run's validations cost at most `val_share` of its training compute (TrainConfig.val_share), and
-    no more windows than the validation episodes hold. A function of the config alone, so the same
-    fixed windows are drawn on every validation and on `--resume`."""
-    loss, action = min(tc.val_windows, max(1, available)), tc.action_val_windows
-    count = len({s for s in range(tc.val_every, tc.steps + 1, tc.val_every)} | {tc.steps}
-                | end_steps(tc.steps, tc.keep_end))
-    cost = count * (loss + action * num_inference_steps)
-    budget = tc.val_share * 3 * tc.steps * tc.batch_size
-    if tc.val_share > 0 and cost > budget:
-        scale = budget / cost
-        loss = min(loss, max(16, int(loss * scale)))
-        action = min(action, max(1, int(action * scale)))
-    return loss, min(action, loss)
-
-
-@torch.no_grad()
-def validate(model, src, cfg: RunConfig, device, val_specs, n_action: int | None = None) -> dict:
-    """Denoising loss on fixed windows/noise, and DDIM action-matching MSE (normalised units)."""
-    from .data import to_torch
-
-    model.eval()
-    losses, state_losses, weights = [], [], []
-    for i, spec in enumerate(val_specs):
-        batch = to_torch(src.load(spec), device)
-        noise, t = _draw_noise(cfg.train.seed, 10_000_000 + i, 0, tuple(batch["action"].shape),
-                               model.cfg.num_train_timesteps)
-        parts = model.losses(batch, noise.to(device), t.to(device))
-        losses.append(float(parts["diffusion"]))
-        if "state" in parts:
-            state_losses.append(float(parts["state"]))
-        weights.append(len(spec["idx"]))
-    out = {"val_loss": float(np.average(losses, weights=weights))}
-    if state_losses:
-        out["state_mse"] = float(np.average(state_losses, weights=weights))
-    n_act = cfg.train.action_val_windows if n_action is None else n_action
-    if n_act > 0:
-        errs = []
-        done = 0
-        for i, spec in enumerate(val_specs):
-            if done >= n_act:
-                break
-            spec = dict(spec, idx=spec["idx"][: n_act - done])
-            batch = to_torch(src.load(spec), device)
-            b, m = batch["proprio"].shape[:2]
-            flat = {k: v.reshape(b * m, *v.shape[2:]) for k, v in batch.items()
-                    if k in ("proprio", "state", "overhead_image", "wrist_image")}
-            emb = batch.get("image_emb")
-            frames = model.frame_embedding(flat, None if emb is None else emb.reshape(b * m, -1)).reshape(b, m, -1)
-            g = torch.Generator().manual_seed(cfg.train.seed + 7919 * i)
-            pred = model.predict_from_embeddings(frames, generator=g, raw=True)
-            target = model.normalizer.normalize("action", batch["action"])
-            errs.append(float(torch.mean((pred - target) ** 2)) * b)
-            done += b
-        out["action_mse"] = sum(errs) / max(1, done)
-    return out
-
-
-def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: bool = True) -> dict:
-    """Run training as configured; returns a summary dict. Works alone or under torchrun."""
+def start_ranks(device_name: str) -> Ranks:
+    """The ranks torchrun started (one without it), the process group joined."""
     import torch.distributed as dist
-    from tqdm import tqdm
 
-    from ..datagen.dataset import Dataset, NotAnLcdpDataset
-    from . import checkpoint as ck
-    from .data import (STREAM_BATCH, STREAM_HISTORY, STREAM_VAL, HistorySchedule, WindowSource, check_dataset,
-                       load_or_build_cache, lowdim_stats, resident_images, split_episodes, step_rng, to_torch)
-    from .policy import EMA, DiffusionPolicy, task_spec_from_attrs
-
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    device = _device(cfg.train.device, local_rank)
+    world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+    device = _device(device_name, int(os.environ.get("LOCAL_RANK", "0")))
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         if device.type == "cuda":
             torch.cuda.set_device(device)
-    main = rank == 0
-    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
-    say = log if main else (lambda msg: None)
-    tc, pc = cfg.train, cfg.policy
+    return Ranks(world, rank, device)
+
+
+def open_dataset(tc, world: int):
+    """The dataset and its task metadata (schema included), after the flags that must come with it."""
+    from ..datagen.dataset import Dataset, NotAnLcdpDataset
+    from .policy import task_spec_from_attrs
 
     if not tc.data:
         raise ConfigError("training needs --data DATASET")
@@ -223,166 +134,232 @@ def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: 
         raise ConfigError(f"--batch-size {tc.batch_size} does not split over {world} ranks")
     try:
         ds = Dataset(tc.data)
+        return ds, task_spec_from_attrs(ds.attrs)
     except NotAnLcdpDataset as err:
         raise ConfigError(str(err)) from None
-    task = task_spec_from_attrs(ds.attrs)
-    out = Path(tc.out)
-    latest = out / "checkpoints" / "latest"
-    lock = durable.lock_folder(out, "training run") if main else None  # one writer per run folder
-    try:
-        if main:
-            tidy(out)
-        if world > 1:
-            dist.barrier()
-        resume_from = run_state(out, tc.resume, say)
+    except ValueError as err:  # attributes without a usable schema or dims
+        raise ConfigError(f"dataset {tc.data}: {err}") from None
+
+
+def build_policy(cfg: RunConfig, ds, task: dict, device: torch.device, say):
+    """The policy as initialised by the seed (normaliser fitted on the training episodes, encoder copied
+    and frozen as asked, on `device`), and the (training, validation) episodes."""
+    from . import checkpoint as ck
+    from .data import check_dataset, lowdim_stats, split_episodes
+    from .policy import DiffusionPolicy
+
+    tc, pc = cfg.train, cfg.policy
+    torch.manual_seed(tc.seed)
+    policy = DiffusionPolicy(pc, task)
+    check_dataset(ds, policy.training_keys() + ["action"], pc.context, tc.task)
+    train_eps, val_eps = split_episodes(ds.n_episodes, tc.val_ratio, tc.seed)
+    if not val_eps:
+        say("warning: no validation episodes (one episode or --val-ratio 0); validating on training episodes")
+    policy.normalizer.fit(lowdim_stats(ds, train_eps, policy.normalizer.keys))
+    if tc.encoder_from:
+        ck.load_encoder_from(policy, tc.encoder_from)
+        say(f"encoder initialised from {tc.encoder_from}")
+    if tc.freeze_encoder:
+        policy.freeze_encoder()
+    return policy.to(device), train_eps, val_eps
+
+
+def window_sources(policy, ds, train_eps: list[int], val_eps: list[int], cfg: RunConfig, ranks: Ranks, say):
+    """The training and validation windows, over the frozen encoder's cached embeddings (rank 0 builds
+    the cache, the others wait and read it) or over the images (held in memory when they fit)."""
+    from .data import WindowSource, load_or_build_cache, resident_images
+
+    image_emb = None
+    if cfg.train.freeze_encoder and cfg.train.embedding_cache and policy.encoder is not None:
+        if ranks.main:
+            image_emb, _ = load_or_build_cache(policy, ds, ranks.device, log=say)
+        ranks.barrier()
+        if not ranks.main:
+            image_emb, _ = load_or_build_cache(policy, ds, ranks.device, log=say, build=False)
+    images = None
+    if image_emb is None and policy.encoder is not None:
+        images = resident_images(ds, policy.schema.rgb_keys)
+    keys, crop, past_h = policy.training_keys(), getattr(policy, "crop", None), cfg.policy.past_horizon
+    return (WindowSource(ds, train_eps, keys, past_h, crop, image_emb, images),
+            WindowSource(ds, val_eps or train_eps, keys, past_h, crop, image_emb, images))
+
+
+class Optimisation:
+    """What a step updates: the policy (wrapped in DistributedDataParallel over several ranks), its EMA
+    copy and AdamW over its trainable parameters; restored from `resume_from` when given."""
+
+    def __init__(self, policy, tc, ranks: Ranks, resume_from: Path | None, say):
+        from . import checkpoint as ck
+        from .policy import EMA
+
+        self.policy, self.frozen = policy, bool(tc.freeze_encoder)
+        self.ema = EMA(policy, tc.ema_power, tc.ema_max_decay)
+        self.params = [p for p in policy.parameters() if p.requires_grad]
+        self.opt = torch.optim.AdamW(self.params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
+        self.start = 0
         if resume_from is not None:
-            check_resume(resume_from, cfg, task, out)
-        if world > 1:
-            dist.barrier()  # every rank has looked at OUT before rank 0 writes into it
-
-        torch.manual_seed(tc.seed)
-        policy = DiffusionPolicy(pc, task)
-        check_dataset(ds, policy.training_keys() + ["action"], pc.context, tc.task)
-        train_eps, val_eps = split_episodes(ds.n_episodes, tc.val_ratio, tc.seed)
-        if not val_eps:
-            say("warning: no validation episodes (one episode or --val-ratio 0); validating on training episodes")
-        policy.normalizer.fit(lowdim_stats(ds, train_eps, policy.normalizer.keys))
-        if tc.encoder_from:
-            ck.load_encoder_from(policy, tc.encoder_from)
-            say(f"encoder initialised from {tc.encoder_from}")
-        frozen = bool(tc.freeze_encoder)
-        if frozen:
-            policy.freeze_encoder()
-        policy.to(device)
-
-        image_emb = None
-        if frozen and tc.embedding_cache and policy.encoder is not None:
-            if main:
-                image_emb, path = load_or_build_cache(policy, ds, device, log=say)
-            if world > 1:
-                dist.barrier()
-            if not main:
-                image_emb, _ = load_or_build_cache(policy, ds, device, log=say, build=False)
-        crop = getattr(policy, "crop", None)
-        past_h = pc.past_horizon
-        images = None
-        if image_emb is None and policy.encoder is not None:
-            images = resident_images(ds, [f"{c}_image" for c in policy.cameras])
-        train_src = WindowSource(ds, train_eps, policy.training_keys(), past_h, crop, image_emb, images)
-        val_src = WindowSource(ds, val_eps or train_eps, policy.training_keys(), past_h, crop, image_emb, images)
-
-        ema = EMA(policy, tc.ema_power, tc.ema_max_decay)
-        params = [p for p in policy.parameters() if p.requires_grad]
-        opt = torch.optim.AdamW(params, lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
-        start = 0
-        if resume_from is not None:
-            start = ck.load_train_state(resume_from, policy, ema, opt, device)
-            say(f"resumed from {resume_from} at step {start}")
-        if main:
-            cfg.write(out)
-        model = policy
-        if world > 1:
+            self.start = ck.load_train_state(resume_from, policy, self.ema, self.opt, ranks.device)
+            say(f"resumed from {resume_from} at step {self.start}")
+        self.model = policy
+        if ranks.world > 1:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
-            model = DDP(policy, device_ids=[device.index] if device.type == "cuda" else None)
+            self.model = DDP(policy, device_ids=[ranks.device.index] if ranks.device.type == "cuda" else None)
 
-        schedule = HistorySchedule(tc.history, pc.context, pc.min_context, tc.steps, tc.sprinkle_p)
-        per_rank = tc.batch_size // world
-        vrng = step_rng(tc.seed, 0, STREAM_VAL)
-        n_val, n_action = validation_windows(tc, pc.num_inference_steps, len(val_src))
-        if (n_val, n_action) != (min(tc.val_windows, max(1, len(val_src))), tc.action_val_windows):
-            say(f"validation: {n_val} windows for the loss and {n_action} for the action error (bounded to "
-                f"{tc.val_share:g} of the training compute by --val-share)")
-        vb = max(1, min(tc.batch_size, n_val))
-        val_specs = [val_src.draw(vrng, min(vb, n_val - i), pc.context, random_crop=False) for i in range(0, n_val, vb)]
-        keeper = ck.CheckpointKeeper(out / "checkpoints", tc.keep_top, end_steps(tc.steps, tc.keep_end)) if main else None
-        if keeper is not None:
-            keeper.forget_after(start)
-        metrics = MetricsLog(out / "metrics.csv", tc.resume, start) if main else None
-        run_dict = cfg.to_dict()
-        random_crop = not frozen
+    def set_lr(self, lr: float) -> None:
+        for g in self.opt.param_groups:
+            g["lr"] = lr
 
-        def spec_for(step):
-            m = schedule.sample(step_rng(tc.seed, step, STREAM_HISTORY), step)
-            return train_src.draw(step_rng(tc.seed, step, STREAM_BATCH, rank), per_rank, m, random_crop)
 
-        pool = ThreadPoolExecutor(tc.workers) if tc.workers > 0 else None
-        pending: deque = deque()
+# --------------------------------------------------------------------------- the loop's pieces
+def train_step(opt: Optimisation, batch: dict, step: int, tc, ranks: Ranks, latest: Path) -> torch.Tensor:
+    """One AdamW step on `batch` (the loss checked finite on every rank first) and the EMA update."""
+    from .data import diffusion_noise
 
-        def next_batch(step):
-            if pool is None:
-                return train_src.load(spec_for(step))
-            while len(pending) < tc.workers + 1 and (not pending or pending[-1][0] + 1 < tc.steps):
-                s = pending[-1][0] + 1 if pending else step
-                pending.append((s, pool.submit(lambda s=s: train_src.load(spec_for(s)))))
-            s, fut = pending.popleft()
-            assert s == step
-            return fut.result()
+    policy, device = opt.policy, ranks.device
+    noise, t = diffusion_noise(tc.seed, step, ranks.rank, tuple(batch["action"].shape), policy.cfg.num_train_timesteps)
+    opt.model.train()
+    if opt.frozen and policy.encoder is not None:
+        policy.encoder.eval()
+    loss = opt.model(batch, noise.to(device), t.to(device))
+    check_finite(loss, step, ranks.world, latest)
+    opt.opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if tc.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(opt.params, tc.grad_clip)
+    opt.opt.step()
+    opt.ema.update(policy)
+    return loss
 
-        last = stop_after if stop_after is not None else tc.steps
-        last = min(last, tc.steps)
+
+class Progress:
+    """The progress bar over steps start..last, and the metrics rows (rank 0): training rows every
+    log_every steps with the throughput since the last one, and the validation rows."""
+
+    def __init__(self, tc, ranks: Ranks, start: int, last: int, show: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(range(start, last), initial=start, total=tc.steps, disable=not (ranks.main and show),
+                        dynamic_ncols=True, mininterval=0.1 if sys.stderr.isatty() else 30.0)  # logs: a line / 30 s
+        self.metrics = MetricsLog(Path(tc.out) / "metrics.csv", tc.resume, start) if ranks.main else None
+        self.world, self.log_every = ranks.world, tc.log_every
+        self.t0 = self.tick = time.time()
+        self.seen = 0
+
+    def step(self, done: int, last: int, loss: float, lr: float, batch: dict) -> None:
+        self.seen += len(batch["action"]) * self.world
+        m = batch["proprio"].shape[1]
+        if self.metrics is not None and (done % self.log_every == 0 or done == last):
+            now = time.time()
+            self.metrics.write({"step": done, "loss": loss, "lr": lr, "m": m,
+                                "samples_per_s": self.seen / max(now - self.tick, 1e-9), "elapsed_s": now - self.t0})
+            self.bar.set_postfix(loss=f"{loss:.4f}", m=m, lr=f"{lr:.2e}")
+            self.tick, self.seen = now, 0
+
+    def elapsed(self) -> float:
+        return time.time() - self.t0
+
+    def close(self) -> None:
+        self.bar.close()
+        if self.metrics is not None:
+            self.metrics.close()
+
+
+def validate_and_keep(opt: Optimisation, val_src, cfg: RunConfig, ranks: Ranks, val: tuple, keeper, progress: Progress,
+                      done: int, loss: float, say) -> tuple[dict, float]:
+    """Validate the EMA weights at step `done`, write the row, save the checkpoint if the keeper keeps it;
+    returns the metrics and the seconds the validation itself took."""
+    from . import checkpoint as ck
+
+    val_specs, n_action = val
+    began = time.time()
+    vm = validate(opt.ema.model, val_src, cfg, ranks.device, val_specs, n_action)
+    seconds = time.time() - began
+    progress.metrics.write({"step": done, **vm, "elapsed_s": progress.elapsed()})
+    kept = keeper.consider(done, vm, lambda p: ck.save_checkpoint(p, opt.ema.model, cfg.to_dict(), done, vm))
+    state = f" state_mse {vm['state_mse']:.4f}" if "state_mse" in vm else ""
+    say(f"step {done}: loss {loss:.4f} val_loss {vm['val_loss']:.4f} action_mse {vm.get('action_mse', float('nan')):.4f}"
+        f"{state}{' kept: ' + ','.join(kept) if kept else ''}")
+    return vm, seconds
+
+
+def validation_plan(val_src, cfg: RunConfig, say) -> tuple[list[dict], int]:
+    """The fixed validation batches and the action-matching window count (bounded by --val-share)."""
+    tc = cfg.train
+    n_val, n_action = validation_windows(tc, cfg.policy.num_inference_steps, len(val_src))
+    if (n_val, n_action) != (min(tc.val_windows, max(1, len(val_src))), tc.action_val_windows):
+        say(f"validation: {n_val} windows for the loss and {n_action} for the action error (bounded to "
+            f"{tc.val_share:g} of the training compute by --val-share)")
+    return fixed_windows(val_src, cfg, n_val), n_action
+
+
+def claim_out(out: Path, cfg: RunConfig, task: dict, ranks: Ranks, say) -> Path | None:
+    """Tidy the run folder (rank 0) and decide whether to resume: the checkpoint to continue from, or
+    None; a run folder without --resume, or a resume with another configuration, is refused."""
+    if ranks.main:
+        tidy(out)
+    ranks.barrier()
+    resume_from = run_state(out, cfg.train.resume, say)
+    if resume_from is not None:
+        check_resume(resume_from, cfg, task, out)
+    ranks.barrier()  # every rank has looked at OUT before rank 0 writes into it
+    return resume_from
+
+
+# --------------------------------------------------------------------------- the loop
+def train(cfg: RunConfig, *, stop_after: int | None = None, log=None, progress: bool = True) -> dict:
+    """Run training as configured; returns a summary dict. Works alone or under torchrun."""
+    from . import checkpoint as ck
+    from .data import BatchLoader, to_torch
+
+    ranks = start_ranks(cfg.train.device)
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    say = log if ranks.main else (lambda msg: None)
+    tc, pc = cfg.train, cfg.policy
+    ds, task = open_dataset(tc, ranks.world)
+    out = Path(tc.out)
+    latest = out / "checkpoints" / "latest"
+    lock = durable.lock_folder(out, "training run") if ranks.main else None  # one writer per run folder
+    try:
+        resume_from = claim_out(out, cfg, task, ranks, say)
+        policy, train_eps, val_eps = build_policy(cfg, ds, task, ranks.device, say)
+        train_src, val_src = window_sources(policy, ds, train_eps, val_eps, cfg, ranks, say)
+        opt = Optimisation(policy, tc, ranks, resume_from, say)
+        start = opt.start
+        if ranks.main:
+            cfg.write(out)
+        val = validation_plan(val_src, cfg, say)
+        keeper = ck.CheckpointKeeper.resumed(out / "checkpoints", tc.keep_top, end_steps(tc.steps, tc.keep_end),
+                                             start) if ranks.main else None
+        loader = BatchLoader(train_src, cfg, ranks.rank, ranks.world)
+        last = min(stop_after if stop_after is not None else tc.steps, tc.steps)
         say(f"training {pc.arch} ({pc.preset}, obs {pc.obs}, T_o={pc.context}, past {pc.past}, history {tc.history}) "
-            f"on {ds.path} [{len(train_eps)} train / {len(val_eps)} val episodes] for steps {start}..{last} on {device}"
-            f"{f' x{world} ranks' if world > 1 else ''}; params {policy.param_counts()}")
-        t0, tick, seen = time.time(), time.time(), 0
-        bar = tqdm(range(start, last), initial=start, total=tc.steps, disable=not (main and progress), dynamic_ncols=True,
-                   mininterval=0.1 if sys.stderr.isatty() else 30.0)  # logs get a line every 30 s, not every step
-        loss_val = float("nan")
-        summary = {}
-        val_seconds = 0.0
-        for step in bar:
+            f"on {ds.path} [{len(train_eps)} train / {len(val_eps)} val episodes] for steps {start}..{last} on "
+            f"{ranks.device}{f' x{ranks.world} ranks' if ranks.world > 1 else ''}; params {policy.param_counts()}")
+        shown = Progress(tc, ranks, start, last, progress)
+        loss_val, summary, val_seconds = float("nan"), {}, 0.0
+        for step in shown.bar:
             lr = lr_at(step, tc)
-            for g in opt.param_groups:
-                g["lr"] = lr
-            batch = to_torch(next_batch(step), device)
-            noise, t = _draw_noise(tc.seed, step, rank, tuple(batch["action"].shape), pc.num_train_timesteps)
-            model.train()
-            if frozen and policy.encoder is not None:
-                policy.encoder.eval()
-            loss = model(batch, noise.to(device), t.to(device))
-            check_finite(loss, step, world, latest)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if tc.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-            opt.step()
-            ema.update(policy)
+            opt.set_lr(lr)
+            batch = to_torch(loader.batch(step), ranks.device)
+            loss_val = float(train_step(opt, batch, step, tc, ranks, latest).detach())
             done = step + 1
-            seen += len(batch["action"]) * world
-            loss_val = float(loss.detach())
-            m = batch["proprio"].shape[1]
-            if main and (done % tc.log_every == 0 or done == last):
-                now = time.time()
-                row = {"step": done, "loss": loss_val, "lr": lr, "m": m, "samples_per_s": seen / max(now - tick, 1e-9),
-                       "elapsed_s": now - t0}
-                metrics.write(row)
-                bar.set_postfix(loss=f"{loss_val:.4f}", m=m, lr=f"{lr:.2e}")
-                tick, seen = now, 0
-            validating = done % tc.val_every == 0 or done == tc.steps or done in keeper_end(keeper)
-            stopping = done == last
-            if main and (validating or stopping):
-                if validating:
-                    began = time.time()
-                    vm = validate(ema.model, val_src, cfg, device, val_specs, n_action)
-                    val_seconds += time.time() - began
-                    metrics.write({"step": done, **vm, "elapsed_s": time.time() - t0})
-                    summary.update(vm)
-                    kept = keeper.consider(done, vm, lambda p: ck.save_checkpoint(p, ema.model, run_dict, done, vm))
-                    say(f"step {done}: loss {loss_val:.4f} val_loss {vm['val_loss']:.4f} "
-                        f"action_mse {vm.get('action_mse', float('nan')):.4f}{state_note(vm)}"
-                        f"{' kept: ' + ','.join(kept) if kept else ''}")
-                ck.save_checkpoint(latest, ema.model, run_dict, done, summary, train_state=(policy, ema, opt))
-        bar.close()
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-        if metrics is not None:
-            metrics.close()
-        if world > 1:
-            dist.barrier()
-        summary.update({"step": last, "start": start, "loss": loss_val, "out": str(out), "seconds": time.time() - t0,
-                        "validation_seconds": round(val_seconds, 2),
-                        **policy.param_counts()})
-        if main:
+            if not ranks.main:
+                continue
+            shown.step(done, last, loss_val, lr, batch)
+            validating = done % tc.val_every == 0 or done == tc.steps or done in keeper.end_steps
+            if validating:
+                vm, seconds = validate_and_keep(opt, val_src, cfg, ranks, val, keeper, shown, done, loss_val, say)
+                summary.update(vm)
+                val_seconds += seconds
+            if validating or done == last:
+                ck.save_checkpoint(latest, opt.ema.model, cfg.to_dict(), done, summary, train_state=(policy, opt.ema, opt.opt))
+        shown.close()
+        loader.close()
+        ranks.barrier()
+        summary.update({"step": last, "start": start, "loss": loss_val, "out": str(out), "seconds": shown.elapsed(),
+                        "validation_seconds": round(val_seconds, 2), **policy.param_counts()})
+        if ranks.main:
             summary["kept"] = keeper.kept()
         return summary
     finally:
@@ -408,14 +385,6 @@ def check_finite(loss: torch.Tensor, step: int, world: int, latest: Path) -> Non
                 "is kept" if saved is not None else "no checkpoint had been saved yet")
         raise TrainingDiverged(f"the training loss is {float(loss.detach())} at step {step + 1}; training stopped and "
                                f"{kept} (a smaller --lr or --grad-clip may help)")
-
-
-def state_note(vm: dict) -> str:
-    return f" state_mse {vm['state_mse']:.4f}" if "state_mse" in vm else ""
-
-
-def keeper_end(keeper) -> set[int]:
-    return keeper.end_steps if keeper is not None else set()
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,6 +6,7 @@ Everything is an offset from the newest observed frame k (LeRobot calls these de
     past actions   a[k + d] for d in past_action_offsets  = -P+1 .. 0   (P = min(m, T_p^past))
     future actions a[k + d] for d in future_action_offsets =  1 .. L-P  (L = horizon_for(P))
 
+T_p^past is `Past.parse(PolicyConfig.past).horizon(T_o)`: "full" is T_o, "short:K" is K.
 The denoised chunk is the past then the future actions (L in all); the action at the newest frame,
 the first one executed, sits at index `action_start` = P - 1. The training sampler, the policy and
 the LeafSystem all read their windows from here (`PolicyConfig.window(m)`), and all pad the same
@@ -42,6 +43,41 @@ def horizon_for(past: int) -> int:
 def edge_pad(rows, first, last) -> np.ndarray:
     """The padding rule: rows outside [first, last] are clamped to it (the first / last frame repeats)."""
     return np.clip(rows, first, last)
+
+
+@dataclass(frozen=True)
+class Past:
+    """The past-action prediction setting, parsed once from its text ("full" or "short:K"; `PolicyConfig.past`):
+    a chunk predicts the whole context's past actions (`short` None) or at most K (`short` = K)."""
+
+    short: int | None = None
+
+    @classmethod
+    def parse(cls, value: "str | int | Past") -> "Past":
+        """`full`, `short:K`, an int K (short:K) or a Past; ValueError otherwise."""
+        if isinstance(value, Past):
+            return value
+        if isinstance(value, int) and not isinstance(value, bool):
+            return cls(value)
+        if value == "full":
+            return cls()
+        if isinstance(value, str) and value.startswith("short:"):
+            try:
+                return cls(int(value.split(":", 1)[1]))
+            except ValueError:
+                raise ValueError(f"--past {value!r}: expected 'full' or 'short:K' with an integer K") from None
+        raise ValueError(f"--past {value!r}: expected 'full' or 'short:K'")
+
+    def horizon(self, context: int) -> int:
+        """T_p^past for a context of `context` frames: T_o (full) or K, which must be in 1..T_o."""
+        if self.short is None:
+            return int(context)
+        if not 1 <= self.short <= context:
+            raise ValueError(f"--past short:{self.short}: K must be between 1 and the context length {context}")
+        return self.short
+
+    def __str__(self) -> str:
+        return "full" if self.short is None else f"short:{self.short}"
 
 
 @dataclass(frozen=True)
