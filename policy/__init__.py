@@ -14,6 +14,14 @@ Public API (imported lazily, so `import lcdp.policy` stays cheap):
 
 `lcdp train` is `lcdp.policy.train` (add_arguments / run); its flags are generated from the config
 fields (flags.py). `RunConfig.write_yaml(path)` writes a file `lcdp train --config` reads.
+
+Words used across policy/: a task's *name* is a string (`--task`, `TrainConfig.task`); *task* in a
+policy (`DiffusionPolicy.task`, a checkpoint's `task`) is the task metadata, the dict a dataset's
+attributes hold (`TaskSpec.to_meta()`); a `TaskSpec` is the scene's description of it and a `TaskDef`
+the registry's entry (lcdp.envs); the *schema* is its `ObsSchema` (envs/spec.py: the observation keys'
+shapes, dtypes and kinds and the action width), which the sampler, the policy and its LeafSystem read.
+*past* is the setting "full" / "short:K" (`Past`, window.py); T_p^past (`past_horizon`) the number it
+gives for a context; *m* a window's context length, T_o (`context`) the longest.
 """
 
 _EXPORTS = {

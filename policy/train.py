@@ -5,15 +5,15 @@ step's context length m, its windows and crops), one AdamW step and the EMA upda
 a metrics row (`Progress`), and every `--val-every` steps validation (validation.py) and the
 checkpoints (`validate_and_keep`). What the loop needs is built before it: the ranks
 (`start_ranks`), the dataset (`open_dataset`), the policy (`build_policy`), the window sources
-(`window_sources`) and the optimiser state (`Optimisation`). Runs the same
-under `torchrun` (DistributedDataParallel; NCCL on GPUs, gloo on CPU): every rank draws its own part
+(`window_sources`) and the optimiser state (`Optimisation`). Runs the same under `torchrun` (DistributedDataParallel; NCCL on GPUs, gloo on CPU): every rank draws its own part
 of the global batch from its own random stream, all ranks share m; rank 0 validates and writes.
 
 Config precedence: dataclass defaults < preset < `--config FILE` (YAML, sections `policy:`/`train:`)
 < command-line flags (generated from the config fields: policy/flags.py). The config actually used is written to OUT/config.yaml and OUT/config.json.
 
-`--dry-run` builds the model on the meta device (no memory, no dataset needed: the task's dims come
-from `--data` when given, else from the task registry, `lcdp.envs.get_task(TASK).spec`) and prints one JSON line
+`--dry-run` builds the model on the meta device (no memory, no dataset needed: the task's observation
+schema comes from `--data` when given, else from the task registry, `lcdp.envs.get_task(TASK).spec`) and
+prints one JSON line
 `{"encoder_params", "denoiser_params", "total_params"}`.
 
 State policies (`--obs state`) condition on [state, proprio] per frame. An image policy with
