@@ -23,7 +23,7 @@ RGB, LOW_DIM = "rgb", "low_dim"
 IMAGE_SUFFIX = "_image"
 
 
-def camera_key(camera: str) -> str:
+def image_key(camera: str) -> str:
     """The observation key of a camera's frames."""
     return f"{camera}{IMAGE_SUFFIX}"
 
@@ -75,6 +75,11 @@ class ObsSchema:
     def shape_of(self, key: str) -> tuple[int, ...]:
         """Per-frame shape of an observation key or of `action`."""
         return (self.action_dim,) if key == "action" else self[key].shape
+
+    def with_cameras(self, cameras) -> "ObsSchema":
+        """This schema with the frames of `cameras` only (a dataset holding some of the task's cameras)."""
+        keep = {image_key(c) for c in cameras}
+        return ObsSchema({k: v for k, v in self.obs.items() if v.kind != RGB or k in keep}, self.action_dim)
 
     def differences(self, other: "ObsSchema") -> list[str]:
         """How `other` differs from this schema, one phrase per key ([] when equal)."""
@@ -135,7 +140,7 @@ class TaskSpec:
 
     def schema(self) -> ObsSchema:
         """The observation keys (cameras, then state when the task has one, then proprio) and the action."""
-        obs = {camera_key(c): ObsKey(tuple(int(n) for n in self.image_shape), "uint8", RGB) for c in self.cameras}
+        obs = {image_key(c): ObsKey(tuple(int(n) for n in self.image_shape), "uint8", RGB) for c in self.cameras}
         for key in ("state", "proprio"):
             if self.dims.get(key):
                 obs[key] = ObsKey((int(self.dims[key]),), "float32", LOW_DIM)

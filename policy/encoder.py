@@ -16,7 +16,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..envs.spec import camera_key
+from ..envs.spec import image_key
 
 
 def _gn(channels: int) -> nn.GroupNorm:
@@ -104,10 +104,10 @@ class ImageEncoder(nn.Module):
         self.out_dim = feature_dim * len(self.cameras)
 
     def forward(self, images: dict[str, torch.Tensor]) -> torch.Tensor:
-        """images[camera_key(cam)]: N x h x w x 3 uint8 (or float 0..255), already cropped -> N x out_dim."""
+        """images[image_key(cam)]: N x h x w x 3 uint8 (or float 0..255), already cropped -> N x out_dim."""
         feats = []
         for cam in self.cameras:
-            x = images[camera_key(cam)]
+            x = images[image_key(cam)]
             x = x.permute(0, 3, 1, 2).to(torch.float32) / 255.0
             feats.append(self.nets[cam](x))
         return torch.cat(feats, dim=-1)

@@ -101,6 +101,7 @@ def test_a_camera_the_task_has_no_place_for_is_named_and_not_listed(src, tmp_pat
     assert "not importing observation.images.front" in capsys.readouterr().err
     ds = Dataset(dst)
     assert ds.attrs["cameras"] == ["overhead"] and "wrist_image" not in ds.keys
+    assert [k for k, v in ds.attrs["schema"]["obs"].items() if v["kind"] == "rgb"] == ["overhead_image"]
 
 
 @pytest.mark.parametrize("content, named", [("[1, 2]", "holds a JSON list"), ("", "is not valid JSON")])

@@ -6,7 +6,7 @@ import pytest
 
 from lcdp.policy import train as train_mod
 from lcdp.policy.config import ConfigError, PolicyConfig, RunConfig, parse_past
-from lcdp.policy.window import horizon_for
+from lcdp.policy.window import Past, horizon_for
 
 
 def _dry(capsys, *argv):
@@ -54,6 +54,11 @@ def test_horizon_rule():
     assert parse_past("full", 8) == 8 and parse_past("short:2", 8) == 2
     with pytest.raises(ConfigError):
         parse_past("short:9", 8)
+    # the setting is parsed once, into a Past that writes back as it was read
+    assert PolicyConfig(past="short:3", context=8).past_setting == Past(3) and str(Past(3)) == "short:3"
+    assert Past.parse("full") == Past() and str(Past()) == "full" and Past.parse("full").horizon(8) == 8
+    with pytest.raises(ConfigError, match="integer K"):
+        PolicyConfig(past="short:x", context=8).past_horizon
 
 
 def test_yaml_config_and_overrides(tmp_path):

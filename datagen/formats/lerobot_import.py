@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from lcdp.datagen.formats.lerobot import LCDP_META, LOWDIM, VIDEO_PATH, camera_key, import_pyarrow
+from lcdp.envs.spec import ObsSchema
 
 
 def _read_json(path: Path) -> dict:
@@ -144,6 +145,7 @@ def import_lerobot(src: str | Path, dst: str | Path, *, task: str | None = None,
     cameras = _check_features(src, info["features"], meta, warn or (lambda line: None))
     if cameras:
         meta["cameras"] = cameras  # what the dataset holds, not every camera the task could have
+        meta["schema"] = ObsSchema.from_meta(meta).with_cameras(cameras).to_dict()
     if mode is not None and mode not in meta["modes"]:
         raise ValueError(f"--mode {mode!r} is not one of the task's modes {meta['modes']}")
     rows = _episodes(pq, src)
