@@ -61,8 +61,7 @@ def measure(preset: str, arch: str, task: str, context: int, n_action_steps: int
     config = PolicyConfig(arch=arch, preset=preset, context=context, n_action_steps=n_action_steps)
     policy = DiffusionPolicy(config, task_meta).to(device).eval()
     rng = np.random.default_rng(0)
-    h, w, _ = policy.task["image_shape"]
-    frames = {f"{c}_image": rng.integers(0, 256, (context, h, w, 3), dtype=np.uint8) for c in policy.cameras}
+    frames = {k: rng.integers(0, 256, (context, *policy.schema[k].shape), dtype=np.uint8) for k in policy.schema.rgb_keys}
     frames["proprio"] = rng.normal(size=(context, policy.proprio_dim)).astype(np.float32)
     new = frames_per_replan(context, n_action_steps)
     newest = {k: v[-new:] for k, v in frames.items()}
