@@ -43,6 +43,7 @@ def make_policy_factory(spec: PolicySpec, task: str):
     policy = load_policy(spec.ckpt, device=spec.device, expect_task=task)
 
     def checkpoint_factory(scene):
+        policy.check_fits(scene.spec.schema(), f"task {task}'s scene")
         return DiffusionPolicySystem(policy, period=scene.control_period, context=spec.context,
                                      n_action_steps=spec.n_action_steps, verify=spec.verify)
 

@@ -207,6 +207,16 @@ class DiffusionPolicy(nn.Module):
             return ["state", "proprio"]
         return self.schema.rgb_keys + ["proprio"]
 
+    def check_fits(self, schema: ObsSchema, where: str) -> None:
+        """Refuse a source of observations (`where`, e.g. a task's scene) whose schema differs from this
+        policy's in a key it reads or in the action width, naming each difference."""
+        wrong = [f"{k}: the policy reads {self.schema.describe(k)}, {where} gives {schema.describe(k)}"
+                 for k in self.obs_keys() if schema.obs.get(k) != self.schema.obs.get(k)]
+        if schema.action_dim != self.action_dim:
+            wrong.append(f"action: the policy outputs ({self.action_dim},), {where} takes ({schema.action_dim},)")
+        if wrong:
+            raise ValueError(f"the policy of task {self.task.get('task')!r} does not fit {where}: {'; '.join(wrong)}")
+
     def training_keys(self) -> list[str]:
         """What a training window holds per frame: the observation, and the state the auxiliary head
         predicts (state_aux)."""

@@ -92,3 +92,11 @@ def test_the_policy_and_its_system_take_their_shapes_from_the_schema():
     window = {"state": np.zeros((2, 6), np.float32), "proprio": np.zeros((2, 2), np.float32)}
     with pytest.raises(ValueError, match="'proprio' has 2 entries per frame, the policy's schema says 3"):
         policy.predict_action(window)
+
+
+def test_a_policy_refuses_observations_of_another_schema():
+    policy = DiffusionPolicy(PolicyConfig(arch="unet_film", obs="state", context=2), task_meta(image_size=32))
+    policy.check_fits(synthetic_spec(image_size=64).schema(), "a scene")  # cameras a state policy never reads
+    with pytest.raises(ValueError, match=r"does not fit a scene: proprio: the policy reads low_dim \(2,\) float32, "
+                                         r"a scene gives low_dim \(3,\) float32; action: the policy outputs \(2,\)"):
+        policy.check_fits(synthetic_spec(proprio=3, action=3).schema(), "a scene")
