@@ -28,7 +28,7 @@ import torch
 import torch.nn as nn
 from diffusers import DDIMScheduler, DDPMScheduler
 
-from ..envs.spec import ObsSchema
+from ..envs.spec import IMAGE_SHAPE, ObsSchema
 from .config import PolicyConfig
 from .denoisers import DiT, build_denoiser
 from .encoder import ImageEncoder, crop_tensor_center
@@ -91,7 +91,7 @@ def task_spec_from_attrs(attrs: Mapping[str, Any]) -> dict:
         "task": attrs["task"],
         "dims": {k: (int(v) if v is not None else None) for k, v in dict(attrs["dims"]).items()},
         "cameras": schema.cameras,
-        "image_shape": list(schema.image_shape or attrs.get("image_shape") or []),
+        "image_shape": list(schema.image_shape or attrs.get("image_shape", IMAGE_SHAPE)),
         "fps": attrs.get("fps", 10),
         "modes": list(attrs.get("modes", [])),
         "schema": schema.to_dict(),
