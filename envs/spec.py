@@ -28,6 +28,11 @@ def image_key(camera: str) -> str:
     return f"{camera}{IMAGE_SUFFIX}"
 
 
+def camera_of(key: str) -> str:
+    """The camera whose frames an observation key holds (the inverse of image_key)."""
+    return key[: -len(IMAGE_SUFFIX)]
+
+
 @dataclass(frozen=True)
 class ObsKey:
     """One observation key: per-frame shape, dtype and kind (RGB or LOW_DIM)."""
@@ -65,7 +70,7 @@ class ObsSchema:
 
     @property
     def cameras(self) -> list[str]:
-        return [k[: -len(IMAGE_SUFFIX)] for k in self.rgb_keys]
+        return [camera_of(k) for k in self.rgb_keys]
 
     @property
     def image_shape(self) -> tuple[int, ...] | None:

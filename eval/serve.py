@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lcdp.envs.spec import camera_of
 from lcdp.eval.wire import PROTOCOL_VERSION, ProtocolError, receive, send
 
 LOCALHOST = ("127.0.0.1", "localhost", "::1")
@@ -42,7 +43,7 @@ class PolicySession:
         self.period = period
         self.simulator = Simulator(self.system)
         self.context = self.simulator.get_mutable_context()
-        self.obs_type = "pixels_agent_pos" if any(k.endswith("_image") for k in self.system.obs_keys) else "state"
+        self.obs_type = "pixels_agent_pos" if any(self.system.schema.is_rgb(k) for k in self.system.obs_keys) else "state"
         self._lock = lock
         self._ticks = None
 
@@ -57,8 +58,8 @@ class PolicySession:
 
         for key in self.system.obs_keys:
             port = self.system.GetInputPort(key)
-            if key.endswith("_image"):
-                pixels = np.asarray(obs["pixels"][key[: -len("_image")]], dtype=np.uint8)
+            if self.system.schema.is_rgb(key):
+                pixels = np.asarray(obs["pixels"][camera_of(key)], dtype=np.uint8)
                 image = ImageRgba8U(pixels.shape[1], pixels.shape[0])
                 image.mutable_data[:, :, :3] = pixels
                 image.mutable_data[:, :, 3] = 255
