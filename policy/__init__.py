@@ -9,6 +9,8 @@ Public API (imported lazily, so `import lcdp.policy` stays cheap):
     DiffusionPolicy.executable(chunk, m=None, n=None) / action_start(m) / chunk_length(m)
     list_checkpoints(path) -> [checkpoint folder]     (one checkpoint, or every one a run kept)
     PolicyConfig.window(m) -> Window                   (frame / action offsets, chunk length, action start)
+    PolicyConfig.past_setting -> Past                  ("full" / "short:K" parsed; .horizon(T_o) -> T_p^past)
+    DiffusionPolicy.schema -> ObsSchema                (lcdp.envs.spec: observation keys, shapes, kinds, action width)
     MAX_CONTEXT (92): the longest context, in training and in the LeafSystem's ring buffer
     PolicyConfig, TrainConfig, RunConfig (config.py), CheckpointError (checkpoint.py)
 
@@ -26,7 +28,7 @@ gives for a context; *m* a window's context length, T_o (`context`) the longest.
 
 _EXPORTS = {
     "load_policy": "checkpoint", "list_checkpoints": "checkpoint", "CheckpointError": "checkpoint",
-    "DiffusionPolicy": "policy", "Window": "window", "MAX_CONTEXT": "config",
+    "DiffusionPolicy": "policy", "Window": "window", "Past": "window", "MAX_CONTEXT": "config",
     "PolicyConfig": "config", "TrainConfig": "config", "RunConfig": "config", "ConfigError": "config",
 }
 
