@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..settings import ConfigError, check_choices, knob, load, read_yaml
-from .window import Window
+from .window import Past, Window
 
 ARCHS = ("unet_film", "unet_xattn", "dit")
 PRESETS = ("paper", "tiny")
@@ -42,21 +42,11 @@ def _task_names() -> list[str]:
 
 
 def parse_past(spec: str | int, context: int) -> int:
-    """`full` -> T_o; `short:K` -> K (1 <= K <= T_o). Returns T_p^past."""
-    if isinstance(spec, int):
-        k = spec
-    elif spec == "full":
-        return context
-    elif isinstance(spec, str) and spec.startswith("short:"):
-        try:
-            k = int(spec.split(":", 1)[1])
-        except ValueError:
-            raise ConfigError(f"--past {spec!r}: expected 'full' or 'short:K' with an integer K") from None
-    else:
-        raise ConfigError(f"--past {spec!r}: expected 'full' or 'short:K'")
-    if not 1 <= k <= context:
-        raise ConfigError(f"--past short:{k}: K must be between 1 and the context length {context}")
-    return k
+    """`full` -> T_o; `short:K` -> K (1 <= K <= T_o). Returns T_p^past (window.py's `Past`)."""
+    try:
+        return Past.parse(spec).horizon(context)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 # Preset values. Fields left None in PolicyConfig are filled from here.
@@ -155,8 +145,17 @@ class PolicyConfig:
         return cfg
 
     @property
+    def past_setting(self) -> Past:
+        """`past` parsed ("full" or "short:K" -> Past)."""
+        try:
+            return Past.parse(self.past)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+
+    @property
     def past_horizon(self) -> int:
-        return parse_past(self.past, self.context)
+        """T_p^past: the most past actions a chunk predicts."""
+        return parse_past(self.past_setting, self.context)
 
     @property
     def max_horizon(self) -> int:
