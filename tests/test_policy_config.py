@@ -5,6 +5,7 @@ task's dims from the registry."""
 import argparse
 import dataclasses
 import json
+import re
 import subprocess
 import sys
 
@@ -40,9 +41,17 @@ def test_context_over_the_cap_is_refused_before_any_data_is_read(tmp_path):
         _build("--config", str(tmp_path / "c.yaml"))
 
 
+def _usage_options(parser) -> dict[str, list[str] | None]:
+    """Every option the usage line shows, with its choices (argparse's public output, no private members)."""
+    usage = " ".join(parser.format_usage().split())
+    return {flag: choices.split(",") if choices else None
+            for flag, choices in re.findall(r"\[?(--?[\w-]+)(?: \{([^}]*)\})?", usage)}
+
+
 def test_flags_are_the_config_fields_spelt_as_before():
     p = _parser()
-    spelt = {s for action in p._actions for s in action.option_strings}
+    options = _usage_options(p)
+    spelt = set(options)
     for flag in ("--task", "--data", "--arch", "--preset", "--obs", "--context", "--past", "--history",
                  "--min-context", "--steps", "--batch-size", "--device", "--seed", "--out", "--config", "--resume",
                  "--encoder-from", "--freeze-encoder", "--dry-run", "--prediction", "--no-embedding-cache",
@@ -53,7 +62,7 @@ def test_flags_are_the_config_fields_spelt_as_before():
     generated = {flags.flag_name(f) for _, f in flags.flag_fields()}
     assert spelt - generated - {"-h", "--help"} == {"--config", "--resume", "--threads", "--stop-after", "--dry-run"}
     assert "--keep-top" not in spelt  # a YAML-only knob
-    choices = {a.option_strings[0]: a.choices for a in p._actions if a.option_strings}
+    choices = options
     assert choices["--task"] == lcdp.envs.TASKS.names() and choices["--arch"] == ["unet_film", "unet_xattn", "dit"]
     cfg = _build("--prediction", "sample", "--no-embedding-cache", "--lr", "3e-4", "--history", "progressive",
                  "--min-context", "2", "--context", "6", "--task", "push-t", "--sprinkle-p", "0.5")
