@@ -43,7 +43,7 @@ def test_context_over_the_cap_is_refused_before_any_data_is_read(tmp_path):
 
 def _usage_options(parser) -> dict[str, list[str] | None]:
     """Every option the usage line shows, with its choices (argparse's public output, no private members)."""
-    usage = " ".join(parser.format_usage().split())
+    usage = " ".join(parser.format_usage().split()[2:])  # after "usage: PROG" (PROG is "-c" under xdist)
     return {flag: choices.split(",") if choices else None
             for flag, choices in re.findall(r"\[?(--?[\w-]+)(?: \{([^}]*)\})?", usage)}
 
