@@ -15,6 +15,11 @@ import `lcdp.envs`, e.g. to derive its task from a built-in one:
     WIDE = dataclasses.replace(lcdp.envs.TASKS["push-return"], name="push-return-wide",
                                scenario="/path/to/push_return_wide.yaml")
 
+Words used across lcdp: a *task* is a `TaskDef` (this registry's entry) and is named by its string;
+its `TaskSpec` is the task's shapes and rates (`task.spec`); a *mode* is one of the initial-condition
+families a task mirrors between (`task.modes`); on the memory tasks the modes are the two sides the
+object starts on, so evaluation outputs say *side* for a memory task's mode (origin side, returned side).
+
 References to code (`scene`, `expert`, `mirror`) may be objects or "module:attribute" strings, which
 are imported only when used: `import lcdp.envs` needs neither Drake nor torch.
 """

@@ -2,7 +2,7 @@
 
     settings.py     EvalSettings: every evaluation setting once (`lcdp eval` options, sweep `eval:` keys)
     config.py       PolicySpec, EvalConfig (one evaluation, by keyword; defaults from EvalSettings)
-    policies.py     the policy systems a PolicySpec names (scripted expert, checkpoint, external)
+    policy_systems.py  the policy systems a PolicySpec names (scripted expert, checkpoint, external)
     external.py     `--policy py:MODULE:FACTORY` / `remote:HOST:PORT` as a policy system
     wire.py         the remote-policy protocol; remote.py its client, serve.py `lcdp serve`
     runner.py       ClosedLoop (scene + policy in one diagram), trial plans, run_lockstep

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from lcdp import durable
 from lcdp.eval.config import EXTERNAL_KINDS, EvalConfig
-from lcdp.eval.policies import check_policy, policy_info, policy_needs_cameras
+from lcdp.eval.policy_systems import check_policy, policy_info, policy_needs_cameras
 from lcdp.eval.records import append_record, read_records, records_path, repair_records, write_summary
 from lcdp.eval.runner import trial_plan
 from lcdp.eval.steps import write_steps
@@ -113,7 +113,7 @@ def run_identity(config: EvalConfig) -> dict:
         identity.update(checkpoint_sha256=checkpoint_digest(spec.ckpt), context=spec.context or stored["context"],
                         n_action_steps=spec.n_action_steps or stored.get("n_action_steps"), verify=spec.verify)
     if spec.kind in EXTERNAL_KINDS:  # a remote policy is known by the name its server gives, not its address
-        from lcdp.eval.policies import external_info
+        from lcdp.eval.policy_systems import external_info
 
         identity.update(external_info(spec, config.task), **({"target": spec.target} if spec.kind == "py" else {}))
     return identity

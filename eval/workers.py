@@ -15,7 +15,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 from lcdp.eval.config import PolicySpec
-from lcdp.eval.policies import make_policy_factory
+from lcdp.eval.policy_systems import make_policy_factory
 from lcdp.eval.runner import ClosedLoop, Trial, run_lockstep
 
 _loops: dict = {}  # (task, spec, cameras, meshcat) -> ClosedLoop, for trials run one at a time

@@ -159,7 +159,7 @@ def test_expert_through_the_evaluator_succeeds(tmp_path):
 def test_lockstep_trials_match_trials_run_one_at_a_time(run_dir):
     """Batched evaluation changes speed, not results: each trial keeps its own noise and its own loop."""
     from lcdp.eval.config import DEFAULT_TRIAL_SEED, PolicySpec
-    from lcdp.eval.policies import make_policy_factory
+    from lcdp.eval.policy_systems import make_policy_factory
     from lcdp.eval.runner import ClosedLoop, run_lockstep, trial_plan
     from lcdp.eval.workers import run_trial
 

@@ -11,7 +11,7 @@ from pydrake.lcm import DrakeLcm  # noqa: E402
 
 import lcdp.envs  # noqa: E402
 from lcdp.eval.config import PolicySpec
-from lcdp.eval.policies import make_policy_factory  # noqa: E402
+from lcdp.eval.policy_systems import make_policy_factory  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import build_deploy_diagram  # noqa: E402
 from lcdp.eval.hardware.sim_diagram import build_sim_robot  # noqa: E402
 from lcdp.eval.hardware.deployable import deployable_task  # noqa: E402

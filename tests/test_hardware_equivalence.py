@@ -17,7 +17,7 @@ from pydrake.systems.analysis import Simulator  # noqa: E402
 
 from lcdp.envs.arm_control import EndEffectorController  # noqa: E402
 from lcdp.eval.config import PolicySpec
-from lcdp.eval.policies import make_policy_factory  # noqa: E402
+from lcdp.eval.policy_systems import make_policy_factory  # noqa: E402
 from lcdp.eval.hardware import channels as ch  # noqa: E402
 from lcdp.eval.hardware.deploy_diagram import DeployOptions, build_deploy_diagram  # noqa: E402
 from lcdp.eval.runner import ClosedLoop  # noqa: E402

@@ -27,7 +27,7 @@ def checkpoint(request, tmp_path_factory):
 def _in_process_episode(ckpt, seed: int, ticks: int) -> tuple[list[dict], list[np.ndarray]]:
     """The frames the policy system read at each tick of a closed-loop trial, and the action it output."""
     from lcdp.eval.config import PolicySpec
-    from lcdp.eval.policies import make_policy_factory, policy_needs_cameras
+    from lcdp.eval.policy_systems import make_policy_factory, policy_needs_cameras
     from lcdp.eval.runner import ClosedLoop, Trial
 
     spec = PolicySpec(kind="checkpoint", ckpt=str(ckpt))

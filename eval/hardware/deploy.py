@@ -153,7 +153,7 @@ def _frames_in(obs) -> int:
 def make_policy_system(args, scene):
     """(policy system, its PolicySpec) from the same factory `lcdp eval` uses."""
     from lcdp.eval.config import PolicySpec
-    from lcdp.eval.policies import make_policy_factory
+    from lcdp.eval.policy_systems import make_policy_factory
 
     if args.policy == "expert":
         spec = PolicySpec(kind="expert")
