@@ -2,6 +2,12 @@
 
 approach -> push to center -> retreat -> neutral -> wait -> approach the far side -> push back.
 
+In scene version 2 the markers are the corners of a right isosceles triangle and the block sits at
+45 degrees, so every push is one straight push on a face: into the center up and inward, back down
+and outward. A push continued through the center heads away from the other spawn marker, and
+pushing into the center (the pusher below the block) and out of it (the pusher above) move the block
+90 degrees apart.
+
 Pushing is closed-loop at the policy rate: the pusher aims behind the block along the line to the
 goal, slides along the contacted face to cancel the block's yaw error, and advances at a bounded
 speed, slowing near the goal. The center target gets a random offset drawn independently of the
@@ -30,15 +36,19 @@ class PushExpertConfig:
     push_speed: float = 0.05  # m/s, while in contact
     standoff: float = 0.02  # m, gap between pusher and block before a push
     push_depth: float = 0.012  # m, how far ahead of the contact point the target leads
-    yaw_gain: float = 0.05  # m of contact offset per rad of heading error
-    cross_gain: float = 20.0  # rad of desired heading per m of distance off the push line
-    max_heading: float = 0.15  # rad
+    yaw_gain: float = 0.1  # m of contact offset per rad of heading error
+    cross_gain: float = 40.0  # rad of desired heading per m of distance off the push line
+    max_heading: float = 0.2  # rad
     max_contact_offset: float = 0.015
     final_speed: float = 0.01  # m/s, the crawl that ends a push
     center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
+    center_yaw_noise: float = 0.017  # rad (1 degree), uniform, the yaw the block is squared to at the center
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
-    clean_finish: float = 0.03  # m from a push's goal on, actions are not perturbed (`perturbable`)
+    clean_finish: float = 0.05  # m from a push's goal on, actions are not perturbed (`perturbable`)
+    square_start: float = 0.04  # m of push from its start over which the block is turned square
+    square_finish: float = 0.05  # m from a push's goal on, the block is turned square to the push line
+    square_gain: float = 0.6  # m of contact offset per rad of yaw while squaring
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -64,6 +74,7 @@ class PushReturnExpert:
         c = self.config
         self.mode = initial_condition.mode
         self.center_goal = self.center + rng.uniform(-c.center_noise, c.center_noise, size=2)
+        self.center_yaw = rng.uniform(-c.center_yaw_noise, c.center_yaw_noise)
         self.return_goal = self.spawn[self.mode]
         self.phase = "approach_center"
         self.waypoints: list[np.ndarray] = []
@@ -81,27 +92,45 @@ class PushReturnExpert:
         return dist <= step
 
     def _follow_waypoints(self) -> bool:
-        while self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
+        """One step along the waypoints; True once past the last. A waypoint the command is already at
+        takes no step: a step that moved the command by a rounding error would count as a move (and
+        execution noise would perturb it)."""
+        while self.waypoints and np.linalg.norm(self.waypoints[0] - self.command) < 1e-6:
             self.waypoints.pop(0)
-            if self.waypoints:
-                return False
+        if self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
+            self.waypoints.pop(0)
         return not self.waypoints
 
-    def _approach_path(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
-        """Waypoints to the staging point behind the block, passing below it (toward -y)."""
+    def _approach_path(self, block: np.ndarray, goal: np.ndarray, u: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
+        """Waypoints to the staging point behind the block for a push along `u` onto the line through
+        `goal`. One below the block is reached from below (toward -y); one above it (the push back
+        down) through a lane beside the block on the staging point's side, clear of its corners.
+
+        The push runs along the markers' nominal direction `u`, not from wherever the block lies: the
+        block is squared to the push line, so a line through the spawn noise would turn it by an angle
+        tied to its offsets, with a sign set by the side (the two sides' lines are mirror images)."""
         c = self.config
-        u = _unit(goal - block)
         stage = block - u * (BLOCK_HALF + PUSHER_RADIUS + c.standoff)
-        low_y = min(block[1] - c.clearance, pusher[1])
-        self.push_line = (block.copy(), goal.copy())
-        return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
+        self.push_line = (goal - u * np.linalg.norm(goal - block), goal.copy())
+        if stage[1] < block[1]:
+            low_y = min(block[1] - c.clearance, pusher[1])
+            return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
+        side = np.sign(stage[0] - block[0])
+        lane = block[0] + side * (np.sqrt(2) * BLOCK_HALF + PUSHER_RADIUS + c.standoff)
+        return [np.array([lane, block[1]]), np.array([lane, stage[1]]), stage]
 
     def _push(self, block: np.ndarray, yaw: float, goal: np.ndarray, pusher: np.ndarray) -> bool:
         """One step of closed-loop pushing along the line fixed at approach; True once at `goal`.
 
         In the push frame (x along the line) the block's yaw is steered toward a heading that
         brings it back onto the line, by sliding the contact along the pushed face: a contact at
-        face coordinate s turns the block at a rate proportional to -s.
+        face coordinate s turns the block at a rate proportional to -s. Over the first `square_start`
+        and the last `square_finish` the block is turned square to the line instead, harder: it then
+        enters the steered part without the spawn's yaw, and a block still steering at the goal would
+        keep a yaw tied to its cross-track error with a sign set by the push direction, which the two
+        sides mirror, so the pose at the center would tell the side by how its yaw goes with its
+        position. At the center "square" is `center_yaw`, drawn apart from the side, so that what
+        squaring leaves (a fraction of a milliradian, turned the way the push went) is lost in it.
         """
         c = self.config
         start, _ = self.push_line
@@ -117,8 +146,15 @@ class PushReturnExpert:
             return True
         heading = np.arctan2(u[1], u[0])
         rel_yaw = _wrap(4 * (yaw - heading)) / 4  # the square's face nearest to the push direction
-        desired = np.clip(-c.cross_gain * cross, -c.max_heading, c.max_heading)
-        s = np.clip(c.yaw_gain * (rel_yaw - desired), -c.max_contact_offset, c.max_contact_offset)
+        travelled = float((block - start) @ u)
+        finishing = along >= -c.square_finish
+        squaring = finishing or travelled <= c.square_start
+        if squaring:
+            desired = self.center_yaw if finishing and self.phase == "push_center" else 0.0
+        else:
+            desired = np.clip(-c.cross_gain * cross, -c.max_heading, c.max_heading)
+        gain = c.square_gain if squaring else c.yaw_gain
+        s = np.clip(gain * (rel_yaw - desired), -c.max_contact_offset, c.max_contact_offset)
         face = heading + rel_yaw
         normal = np.array([np.cos(face), np.sin(face)])
         tangent = np.array([-normal[1], normal[0]])
@@ -135,10 +171,11 @@ class PushReturnExpert:
         return self.phase in ("approach_center", "approach_return")
 
     # ---- the phase machine ---------------------------------------------------------------------
-    def _approach(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray, push_phase: str) -> None:
+    def _approach(self, block: np.ndarray, goal: np.ndarray, u: np.ndarray, pusher: np.ndarray,
+                  push_phase: str) -> None:
         """One step toward the staging point behind the block for a push to `goal`; there, `push_phase`."""
         if not self.waypoints:
-            self.waypoints = self._approach_path(block, goal, pusher)
+            self.waypoints = self._approach_path(block, goal, u, pusher)
         if self._follow_waypoints():
             self.phase = push_phase
 
@@ -146,7 +183,7 @@ class PushReturnExpert:
         state = np.asarray(obs["state"], dtype=float)
         block, yaw, pusher = state[:2], float(state[2]), state[3:5]
         if self.phase == "approach_center":
-            self._approach(block, self.center_goal, pusher, "push_center")
+            self._approach(block, self.center_goal, _unit(self.center - self.spawn[self.mode]), pusher, "push_center")
         elif self.phase == "push_center":
             if self._push(block, yaw, self.center_goal, pusher):
                 start, goal = self.push_line
@@ -165,20 +202,22 @@ class PushReturnExpert:
             if self.wait_left <= 0:
                 self.phase = "approach_return"
         elif self.phase == "approach_return":
-            self._approach(block, self.return_goal, pusher, "push_return")
+            self._approach(block, self.return_goal, _unit(self.return_goal - self.center), pusher, "push_return")
         elif self.phase == "push_return":
             if self._push(block, yaw, self.return_goal, pusher):
                 self.phase = "done"
         return self.command.copy()
 
 
-def center_poses(jobs, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
-    """For (seed, mode) jobs: the block's pose (x, y, yaw) when the expert has reached neutral after
-    pushing it to the center, with datagen's execution noise of `noise_std` (m) as datagen runs it.
-    With noise, a demo whose block misses the center marker is left out, as datagen would drop it;
-    without, that is an error. A module-level function so a process pool can run it (the
-    side-independence check of the center pose)."""
+def departure_windows(jobs, frames: int = 8, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
+    """For (seed, mode) jobs: the `frames` observations (state, then proprio) ending at each demo's first
+    side-dependent action (the departure from neutral, `analytics.first_side_dependent_action`), what a
+    T_o = `frames` policy sees when it must act on the side, with datagen's execution noise of
+    `noise_std` (m) as datagen runs it. With noise, a demo whose block misses the center marker is left
+    out, as datagen would drop it; without, that is an error. A module-level function so a process
+    pool can run it (the side-independence checks)."""
     import lcdp.envs
+    from lcdp.datagen.analytics import first_side_dependent_action
     from lcdp.datagen.rollout import ExecutionNoise, Perturbation
 
     env = lcdp.envs.make(task, cameras=False)
@@ -188,15 +227,22 @@ def center_poses(jobs, task: str = "push-return", noise_std: float = 0.0) -> np.
         obs, info = env.reset(seed=seed, mode=mode)
         expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
         perturb = Perturbation(ExecutionNoise(noise_std, 2), env.scene.control_period, seed) if noise_std else None
-        while expert.phase != "wait":
+        recorded = {"state": [], "proprio": [], "action": []}
+        while True:
             action = expert.act(obs)
+            for key, value in (("state", obs["state"]), ("proprio", obs["proprio"]), ("action", action)):
+                recorded[key].append(value)
+            if expert.phase == "approach_return" and np.linalg.norm(action - expert.neutral) > 1e-3:
+                break  # the departure: recorded, not executed
             obs, info = env.step(action if perturb is None else perturb.executed(action, expert))
             if info["done"]:
-                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the wait at neutral")
+                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the departure from neutral")
         if [e["event"] for e in info["events"]] != ["center", "neutral"]:
             if noise_std:
                 continue
-            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the wait")
-        out.append(obs["state"][:3])
+            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the departure")
+        recorded = {k: np.asarray(v, dtype=float) for k, v in recorded.items()}
+        t_dep = first_side_dependent_action(lcdp.envs.get_task(task), env.scene, recorded)
+        rows = np.arange(t_dep - frames + 1, t_dep + 1)
+        out.append(np.concatenate([recorded["state"][rows], recorded["proprio"][rows]], axis=1))
     return np.array(out)
-
