@@ -36,18 +36,18 @@ class PushExpertConfig:
     push_speed: float = 0.05  # m/s, while in contact
     standoff: float = 0.02  # m, gap between pusher and block before a push
     push_depth: float = 0.012  # m, how far ahead of the contact point the target leads
-    yaw_gain: float = 0.1  # m of contact offset per rad of heading error
-    cross_gain: float = 40.0  # rad of desired heading per m of distance off the push line
-    max_heading: float = 0.2  # rad
+    yaw_gain: float = 0.05  # m of contact offset per rad of heading error
+    cross_gain: float = 20.0  # rad of desired heading per m of distance off the push line
+    max_heading: float = 0.15  # rad
     max_contact_offset: float = 0.015
     final_speed: float = 0.01  # m/s, the crawl that ends a push
     center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
-    center_yaw_noise: float = 0.017  # rad (1 degree), uniform, the yaw the block is squared to at the center
+    center_yaw_noise: float = 0.0  # rad, uniform, the yaw the block is squared to at the center
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
-    clean_finish: float = 0.05  # m from a push's goal on, actions are not perturbed (`perturbable`)
-    square_start: float = 0.04  # m of push from its start over which the block is turned square
-    square_finish: float = 0.05  # m from a push's goal on, the block is turned square to the push line
+    clean_finish: float = 0.03  # m from a push's goal on, actions are not perturbed (`perturbable`)
+    square_start: float = 0.0  # m of push from its start over which the block is turned square
+    square_finish: float = 0.0  # m from a push's goal on, the block is turned square to the push line
     square_gain: float = 0.6  # m of contact offset per rad of yaw while squaring
 
 
@@ -148,7 +148,7 @@ class PushReturnExpert:
         rel_yaw = _wrap(4 * (yaw - heading)) / 4  # the square's face nearest to the push direction
         travelled = float((block - start) @ u)
         finishing = along >= -c.square_finish
-        squaring = finishing or travelled <= c.square_start
+        squaring = finishing or travelled < c.square_start
         if squaring:
             desired = self.center_yaw if finishing and self.phase == "push_center" else 0.0
         else:
@@ -183,7 +183,7 @@ class PushReturnExpert:
         state = np.asarray(obs["state"], dtype=float)
         block, yaw, pusher = state[:2], float(state[2]), state[3:5]
         if self.phase == "approach_center":
-            self._approach(block, self.center_goal, _unit(self.center - self.spawn[self.mode]), pusher, "push_center")
+            self._approach(block, self.center_goal, _unit(self.center_goal - block), pusher, "push_center")
         elif self.phase == "push_center":
             if self._push(block, yaw, self.center_goal, pusher):
                 start, goal = self.push_line
@@ -202,7 +202,7 @@ class PushReturnExpert:
             if self.wait_left <= 0:
                 self.phase = "approach_return"
         elif self.phase == "approach_return":
-            self._approach(block, self.return_goal, _unit(self.return_goal - self.center), pusher, "push_return")
+            self._approach(block, self.return_goal, _unit(self.return_goal - block), pusher, "push_return")
         elif self.phase == "push_return":
             if self._push(block, yaw, self.return_goal, pusher):
                 self.phase = "done"

@@ -9,7 +9,7 @@
 # pushes drift (README, "Push-and-return").
 task: push-return
 out: runs/quickstart-push-return
-data: {n: [48], seed: 0, images: false, workers: 2, execution_noise: 0.004}
+data: {n: [48], seed: 0, images: false, workers: 2, execution_noise: 0.008}
 train:
   arch: [unet_xattn]
   obs: state
