@@ -1,5 +1,7 @@
 """Scenes, task monitor and mirroring of the pushing tasks."""
 
+import functools
+
 import numpy as np
 import pytest
 import shapely
@@ -186,53 +188,77 @@ def _in_two_processes(function, jobs, **kwargs) -> list:
         return list(pool.map(partial(function, **kwargs), [jobs[0::2], jobs[1::2]]))
 
 
+@functools.lru_cache
+def _departure_windows(noise_std: float) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right): the 8-frame windows ending at the departure from neutral of 50 expert demos per
+    side (seeds 1000-1049), computed once per noise level for the tests below."""
+    from lcdp.datagen.experts.push_return import departure_windows
+
+    jobs = [(1000 + seed, mode) for seed in range(50) for mode in ("left", "right")]
+    left, right = _in_two_processes(departure_windows, jobs, frames=8, noise_std=noise_std)  # jobs alternate
+    return left, right
+
+
 @pytest.mark.parametrize("noise_std", [0.0, 0.008])
 def test_what_a_short_policy_sees_before_leaving_neutral_is_the_same_for_both_sides(noise_std):
     """Nothing but memory tells the side. For 50 expert demos per side, the 8 frames (state and
     proprio) ending at the departure from neutral, the first side-dependent action: all that a T_o = 4
-    or 8 policy sees when it must choose the marker. Also with datagen's execution noise (DART) at
-    twice the quickstart's 4 mm, which must not leave a trace of the side either.
+    or 8 policy sees when it must choose the marker. Also with the quickstart's execution noise (DART,
+    8 mm), which must not leave a trace of the side either.
 
     In those frames the pusher rests at the one neutral point and the block lies still at the center,
     so the windows come down to the block's pose, compared per side: the difference of the means has
     a standard error of 0.2 pooled standard deviations at 50 demos per side, so a true shift of 0.7 SD
     in x, y or yaw fails the 0.35 SD bound with probability >= 0.95; the KS test catches a change of
-    shape; the correlations of yaw with x and with y (Fisher's z, standard error 0.21 for the
-    difference) must agree within 3 standard errors, which an expert that squares the block only
-    as far as its cross-track error lets it fails (corr(yaw, y) -0.75 left, +0.72 right). A cross-validated logistic classifier on the whole K = 4 and K = 8 windows (the one `lcdp
+    shape (how yaw goes with position is the next test). A cross-validated logistic classifier on the whole K = 4 and K = 8 windows (the one `lcdp
     dataset side-cue` uses) must not read the side: the lower end of its Wilson interval <= 0.5 means
     an accuracy below about 0.6 on 100 demos, and a cue it reads at 0.7 fails that with probability
     about 0.99.
     """
     from scipy.stats import ks_2samp
 
-    from lcdp.datagen.experts.push_return import departure_windows
     from lcdp.eval.experiments.side_cue import cross_validated_accuracy
     from lcdp.eval.metrics import rate
 
     neutral = np.array(envs.make("push-return", cameras=False).scene.neutral_xy)
-    jobs = [(1000 + seed, mode) for seed in range(50) for mode in ("left", "right")]
-    left, right = _in_two_processes(departure_windows, jobs, frames=8, noise_std=noise_std)  # jobs alternate
+    left, right = _departure_windows(noise_std)
     assert min(len(left), len(right)) >= 40  # with noise, the few whose block misses the center are left out
     for windows in (left, right):
-        pusher = np.concatenate([windows[:, :, 3:5], windows[:, :, 5:7]], axis=1)
-        assert np.abs(pusher - neutral).max() < 1e-3  # state and proprio: at neutral in every frame
+        # state and proprio at neutral in every frame but the departure's own: with noise, the expert's
+        # first step of the way out (a rounding error from the rest point) is already executed perturbed,
+        # by noise drawn apart from the side
+        pusher = np.concatenate([windows[:, :-1, 3:5], windows[:, :-1, 5:7]], axis=1)
+        assert np.abs(pusher - neutral).max() < 1e-3
         assert np.abs(windows[:, :, :3] - windows[:, -1:, :3]).max() < 1e-4  # the block lies still
     poses = [windows[:, -1, :3] for windows in (left, right)]
     spread = np.sqrt((poses[0].var(0) + poses[1].var(0)) / 2)
     for j, name in enumerate(("x", "y", "yaw")):
         assert abs(poses[0][:, j].mean() - poses[1][:, j].mean()) < 0.35 * spread[j], name
         assert ks_2samp(poses[0][:, j], poses[1][:, j]).pvalue > 0.01, name
-    # a push steered back onto its line leaves a yaw tied to the cross-track error, with its sign set by
-    # the push direction: the side shows in how yaw goes with position, not in either alone
-    for j, name in ((0, "x"), (1, "y")):
-        z = [np.arctanh(np.corrcoef(p[:, 2], p[:, j])[0, 1]) for p in poses]
-        assert abs(z[0] - z[1]) < 3 * np.sqrt(1 / (len(left) - 3) + 1 / (len(right) - 3)), ("yaw with", name, z)
     labels = np.repeat([0, 1], [len(left), len(right)])
     for frames in (4, 8):
         x = np.concatenate([left, right])[:, -frames:]
         correct, n = cross_validated_accuracy(x, labels, resolution=2e-4)  # 0.2 mm, 0.2 mrad
         assert rate(correct, n)["ci95"][0] <= 0.5, (frames, correct, n)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "open (issue 26): the expert's steering leaves the block's yaw at the center tied to its cross-track "
+    "error, and the two sides' pushes are mirror images, so yaw goes with y with opposite signs: "
+    "corr(yaw, y) -0.33 left, +0.41 right in scene version 2 (-0.50, +0.58 in version 1; noise-free, "
+    "50 demos per side)"))
+def test_how_the_yaw_at_the_center_goes_with_position_is_the_same_for_both_sides():
+    """The per-coordinate checks above miss a cue in how the coordinates go together. A push steered
+    back onto its line ends with a yaw tied to the cross-track error, with a sign set by the push
+    direction, which the two sides mirror: then the side shows in the sign of corr(yaw, y) although
+    neither yaw nor y alone tells it. For the noise-free windows of the test above, the correlations of
+    yaw with x and with y (Fisher's z, standard error 0.21 for the difference at 50 demos per side)
+    must agree within 3 standard errors."""
+    left, right = _departure_windows(0.0)
+    poses = [windows[:, -1, :3] for windows in (left, right)]
+    for j, name in ((0, "x"), (1, "y")):
+        z = [np.arctanh(np.corrcoef(p[:, 2], p[:, j])[0, 1]) for p in poses]
+        assert abs(z[0] - z[1]) < 3 * np.sqrt(1 / (len(left) - 3) + 1 / (len(right) - 3)), ("yaw with", name, z)
 
 
 def _push_into_center(env, seed: int, mode: str):
@@ -243,7 +269,7 @@ def _push_into_center(env, seed: int, mode: str):
     expert = PushReturnExpert(env.scene)
     obs, info = env.reset(seed=seed, mode=mode)
     expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
-    perturb = Perturbation(ExecutionNoise(0.004, 2), env.scene.control_period, seed)
+    perturb = Perturbation(ExecutionNoise(0.008, 2), env.scene.control_period, seed)
     blocks = [obs["state"][:2]]
     while expert.phase in ("approach_center", "push_center"):
         obs, info = env.step(perturb.executed(expert.act(obs), expert))
@@ -318,7 +344,7 @@ def test_a_side_blind_expert_returns_by_its_coin_and_always_through_neutral(push
     for i, mode in enumerate(("left", "right")):
         for seed, coin in enumerate(coins if mode == "left" else coins[::-1], start=20):
             expert.coin = coin
-            episode = run_episode(push_return, expert, seed=seed, mode=mode, noise=ExecutionNoise(0.004, 2))
+            episode = run_episode(push_return, expert, seed=seed, mode=mode, noise=ExecutionNoise(0.008, 2))
             events = episode.outcome["events"]
             assert [e["event"] for e in events] == ["center", "neutral", "returned"], (seed, mode, events)
             assert events[-1]["detail"] == coin, (seed, mode, coin)

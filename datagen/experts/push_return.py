@@ -42,13 +42,9 @@ class PushExpertConfig:
     max_contact_offset: float = 0.015
     final_speed: float = 0.01  # m/s, the crawl that ends a push
     center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
-    center_yaw_noise: float = 0.0  # rad, uniform, the yaw the block is squared to at the center
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
-    clean_finish: float = 0.03  # m from a push's goal on, actions are not perturbed (`perturbable`)
-    square_start: float = 0.0  # m of push from its start over which the block is turned square
-    square_finish: float = 0.0  # m from a push's goal on, the block is turned square to the push line
-    square_gain: float = 0.6  # m of contact offset per rad of yaw while squaring
+    clean_finish: float = 0.05  # m from a push's goal on, actions are not perturbed (`perturbable`)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -74,7 +70,6 @@ class PushReturnExpert:
         c = self.config
         self.mode = initial_condition.mode
         self.center_goal = self.center + rng.uniform(-c.center_noise, c.center_noise, size=2)
-        self.center_yaw = rng.uniform(-c.center_yaw_noise, c.center_yaw_noise)
         self.return_goal = self.spawn[self.mode]
         self.phase = "approach_center"
         self.waypoints: list[np.ndarray] = []
@@ -101,17 +96,14 @@ class PushReturnExpert:
             self.waypoints.pop(0)
         return not self.waypoints
 
-    def _approach_path(self, block: np.ndarray, goal: np.ndarray, u: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
-        """Waypoints to the staging point behind the block for a push along `u` onto the line through
-        `goal`. One below the block is reached from below (toward -y); one above it (the push back
-        down) through a lane beside the block on the staging point's side, clear of its corners.
-
-        The push runs along the markers' nominal direction `u`, not from wherever the block lies: the
-        block is squared to the push line, so a line through the spawn noise would turn it by an angle
-        tied to its offsets, with a sign set by the side (the two sides' lines are mirror images)."""
+    def _approach_path(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
+        """Waypoints to the staging point behind the block. One below the block is reached from below
+        (toward -y); one above it (the push back down) through a lane beside the block on the
+        staging point's side, clear of its corners."""
         c = self.config
+        u = _unit(goal - block)
         stage = block - u * (BLOCK_HALF + PUSHER_RADIUS + c.standoff)
-        self.push_line = (goal - u * np.linalg.norm(goal - block), goal.copy())
+        self.push_line = (block.copy(), goal.copy())
         if stage[1] < block[1]:
             low_y = min(block[1] - c.clearance, pusher[1])
             return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
@@ -124,13 +116,7 @@ class PushReturnExpert:
 
         In the push frame (x along the line) the block's yaw is steered toward a heading that
         brings it back onto the line, by sliding the contact along the pushed face: a contact at
-        face coordinate s turns the block at a rate proportional to -s. Over the first `square_start`
-        and the last `square_finish` the block is turned square to the line instead, harder: it then
-        enters the steered part without the spawn's yaw, and a block still steering at the goal would
-        keep a yaw tied to its cross-track error with a sign set by the push direction, which the two
-        sides mirror, so the pose at the center would tell the side by how its yaw goes with its
-        position. At the center "square" is `center_yaw`, drawn apart from the side, so that what
-        squaring leaves (a fraction of a milliradian, turned the way the push went) is lost in it.
+        face coordinate s turns the block at a rate proportional to -s.
         """
         c = self.config
         start, _ = self.push_line
@@ -146,15 +132,8 @@ class PushReturnExpert:
             return True
         heading = np.arctan2(u[1], u[0])
         rel_yaw = _wrap(4 * (yaw - heading)) / 4  # the square's face nearest to the push direction
-        travelled = float((block - start) @ u)
-        finishing = along >= -c.square_finish
-        squaring = finishing or travelled < c.square_start
-        if squaring:
-            desired = self.center_yaw if finishing and self.phase == "push_center" else 0.0
-        else:
-            desired = np.clip(-c.cross_gain * cross, -c.max_heading, c.max_heading)
-        gain = c.square_gain if squaring else c.yaw_gain
-        s = np.clip(gain * (rel_yaw - desired), -c.max_contact_offset, c.max_contact_offset)
+        desired = np.clip(-c.cross_gain * cross, -c.max_heading, c.max_heading)
+        s = np.clip(c.yaw_gain * (rel_yaw - desired), -c.max_contact_offset, c.max_contact_offset)
         face = heading + rel_yaw
         normal = np.array([np.cos(face), np.sin(face)])
         tangent = np.array([-normal[1], normal[0]])
@@ -171,11 +150,10 @@ class PushReturnExpert:
         return self.phase in ("approach_center", "approach_return")
 
     # ---- the phase machine ---------------------------------------------------------------------
-    def _approach(self, block: np.ndarray, goal: np.ndarray, u: np.ndarray, pusher: np.ndarray,
-                  push_phase: str) -> None:
+    def _approach(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray, push_phase: str) -> None:
         """One step toward the staging point behind the block for a push to `goal`; there, `push_phase`."""
         if not self.waypoints:
-            self.waypoints = self._approach_path(block, goal, u, pusher)
+            self.waypoints = self._approach_path(block, goal, pusher)
         if self._follow_waypoints():
             self.phase = push_phase
 
@@ -183,7 +161,7 @@ class PushReturnExpert:
         state = np.asarray(obs["state"], dtype=float)
         block, yaw, pusher = state[:2], float(state[2]), state[3:5]
         if self.phase == "approach_center":
-            self._approach(block, self.center_goal, _unit(self.center_goal - block), pusher, "push_center")
+            self._approach(block, self.center_goal, pusher, "push_center")
         elif self.phase == "push_center":
             if self._push(block, yaw, self.center_goal, pusher):
                 start, goal = self.push_line
@@ -202,7 +180,7 @@ class PushReturnExpert:
             if self.wait_left <= 0:
                 self.phase = "approach_return"
         elif self.phase == "approach_return":
-            self._approach(block, self.return_goal, _unit(self.return_goal - block), pusher, "push_return")
+            self._approach(block, self.return_goal, pusher, "push_return")
         elif self.phase == "push_return":
             if self._push(block, yaw, self.return_goal, pusher):
                 self.phase = "done"
