@@ -84,11 +84,7 @@ def test_saved_successful_demo_is_mirrored_reflected_and_kept(tmp_path):
     original, mirrored = check_mirrored_pair(ds, mirror, lines, 7)
     assert mirror.action is mirror_action  # push-and-return's reflection x -> -x
     diff = np.abs(mirrored["state"] - mirror.state(original["state"]))
-    # The mirror replays the teleop commands open loop, and the block's pose drifts from the mirror
-    # image of the original as contact resolves slightly differently (the pusher squares the block with
-    # off-center contacts, which amplify it): 2.4 mm and 0.06 rad at the end of this demo.
-    assert diff[:, [3, 4]].max() < POSITION_TOL, diff.max(axis=0)
-    assert diff[:, [0, 1]].max() < 4 * POSITION_TOL and diff[:, 2].max() < 5 * YAW_TOL, diff.max(axis=0)
+    assert diff[:, [0, 1, 3, 4]].max() < POSITION_TOL and diff[:, 2].max() < YAW_TOL, diff.max(axis=0)
     np.testing.assert_allclose(mirrored["proprio"], mirror_proprio(original["proprio"]), atol=POSITION_TOL)
     # the square block's yaw is reported as the scene's own demos of that mode report it (about 45 deg)
     assert np.abs(mirrored["state"][:, 2] - np.pi / 4).max() < np.deg2rad(10)
