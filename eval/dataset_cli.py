@@ -1,7 +1,8 @@
 """`lcdp dataset export-lerobot SRC DST` and `lcdp dataset import-lerobot SRC DST`: lcdp datasets to and
 from LeRobot's dataset format v3.0 (datagen/formats/lerobot.py); `lcdp dataset side-cue DATA`: does a
 memory task's demo show its mode where a short policy must act on it (eval/experiments/side_cue.py);
-`lcdp dataset check PATH`: the validation every open runs, all its findings and a summary. Each
+`lcdp dataset check PATH`: the validation every open runs, all its findings and a summary; `lcdp dataset
+push-t-demos DATA`: what push-T demos ask a policy to learn (datagen/push_t_demos.py). Each
 ends with one JSON line.
 
 The command sits in eval/ because side-cue measures demos in a policy normaliser's units with a
@@ -48,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("--cut-tail", action="store_true",
                        help="cut frames and metadata past the last complete episode (what an append killed before "
                        "lcdp recorded appends left, which writers refuse); nothing else is changed")
+    demos = sub.add_parser("push-t-demos", help="push-T demos: lengths, pushes, face switches, expert consistency",
+                           description="For the push-T dataset DATA: demo lengths (frames), pushes and contact-face "
+                           "switches per demo, and how consistently the expert acts in near-identical states of "
+                           "different demos (how often the next pushed face differs, how often the commanded "
+                           "motions point opposite ways), beside the same for random pairs.")
+    demos.add_argument("data", metavar="DATA", help="an lcdp push-T dataset (.zarr folder)")
     cue = sub.add_parser("side-cue", help="do a memory task's demos show their mode where a short policy must act?",
                          description="For every demo of the memory-task dataset DATA, the K observation frames "
                          "ending at its first mode-dependent action (the carry back; leaving neutral when pushing): "
@@ -95,6 +102,16 @@ def run(args: argparse.Namespace) -> int:
 
         result = side_cue(Dataset(args.data), args.frames, args.folds, args.seed, args.resolution)
         _print_side_cue(result)
+    elif args.action == "push-t-demos":
+        from lcdp.datagen.dataset import Dataset
+        from lcdp.datagen.push_t_demos import push_t_demos
+        from lcdp.envs import make_scene
+
+        ds = Dataset(args.data)
+        if ds.task != "push-t":
+            raise ValueError(f"{args.data} is a {ds.task} dataset; push-t-demos reads push-T demos")
+        result = push_t_demos(ds, make_scene("push-t", cameras=False))
+        _print_push_t_demos(result)
     else:
         from lcdp.datagen.formats.lerobot_import import import_lerobot
 
@@ -102,6 +119,24 @@ def run(args: argparse.Namespace) -> int:
                                 warn=lambda line: print(f"lcdp dataset: warning: {line}", file=sys.stderr))
     print(json.dumps({**result, "seconds": round(time.time() - started, 2)}))
     return 0
+
+
+def _print_push_t_demos(r: dict) -> None:
+    print(f"{r['task']}: {r['demos']} demos at {r['control_hz']:g} Hz (mean, median, 10th-90th percentile, range)")
+    for key in ("frames", "pushes", "switches", "contact_frames"):
+        v = r[key]
+        print(f"  {key:15s} {v['mean']:7.1f} {v['median']:7.1f}   {v['p10']:6.1f}-{v['p90']:<6.1f} "
+              f"{v['min']:5.0f}-{v['max']:.0f}")
+    c = r["consistency"]
+    near = c["near"]
+    print(f"  near-identical states of different demos (T within {near['xy_m'] * 1000:g} mm and {near['yaw_deg']:g} deg, "
+          f"pusher within {near['xy_m'] * 1000:g} mm); {c['frames_at_goal']:.0%} of frames are at the goal")
+    for name, row in (("away from the goal", near["away_from_goal"]), ("at the goal", near["at_goal"]),
+                      ("random pairs", c["random_pairs"])):
+        face = "-" if row["next_face_differs"] is None else f"{row['next_face_differs']:.3f}"
+        motion = "-" if row["direction_reverses"] is None else f"{row['direction_reverses']:.3f}"
+        print(f"  {name:19s} next face differs {face} ({row['free_pairs']} free pairs), "
+              f"motion reverses {motion} ({row['moving_pairs']} moving pairs)")
 
 
 def _print_side_cue(r: dict) -> None:
