@@ -244,17 +244,19 @@ class Progress:
         self.metrics = MetricsLog(Path(tc.out) / "metrics.csv", tc.resume, start) if ranks.main else None
         self.world, self.log_every = ranks.world, tc.log_every
         self.t0 = self.tick = time.time()
+        self.cpu_tick = time.process_time()
         self.seen = 0
 
     def step(self, done: int, last: int, loss: float, lr: float, batch: dict) -> None:
         self.seen += len(batch["action"]) * self.world
         m = batch["proprio"].shape[1]
         if self.metrics is not None and (done % self.log_every == 0 or done == last):
-            now = time.time()
+            now, cpu = time.time(), time.process_time()
             self.metrics.write({"step": done, "loss": loss, "lr": lr, "m": m,
-                                "samples_per_s": self.seen / max(now - self.tick, 1e-9), "elapsed_s": now - self.t0})
+                                "samples_per_s": self.seen / max(now - self.tick, 1e-9), "elapsed_s": now - self.t0,
+                                "samples_per_cpu_s": self.seen / max(cpu - self.cpu_tick, 1e-9)})
             self.bar.set_postfix(loss=f"{loss:.4f}", m=m, lr=f"{lr:.2e}")
-            self.tick, self.seen = now, 0
+            self.tick, self.cpu_tick, self.seen = now, cpu, 0
 
     def elapsed(self) -> float:
         return time.time() - self.t0

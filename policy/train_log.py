@@ -10,7 +10,11 @@ from .resume import trim_metrics
 
 
 class MetricsLog:
-    FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "state_mse", "samples_per_s", "elapsed_s"]
+    """`samples_per_s` is wall-clock throughput; `samples_per_cpu_s` divides by the process's CPU time
+    instead, the throughput per core a shared machine would give an idle one (with one torch thread)."""
+
+    FIELDS = ["step", "loss", "lr", "m", "val_loss", "action_mse", "state_mse", "samples_per_s", "elapsed_s",
+              "samples_per_cpu_s"]
 
     def __init__(self, path: Path, resume: bool, start: int = 0):
         self.path = path

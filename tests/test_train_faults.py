@@ -19,7 +19,7 @@ from lcdp.policy.synthetic import make_dataset
 from lcdp.policy.train import MetricsLog, train_from_argv
 
 torch.set_num_threads(1)
-TIMING = {"samples_per_s", "elapsed_s"}
+TIMING = {"samples_per_s", "elapsed_s", "samples_per_cpu_s"}
 
 
 @pytest.fixture(scope="module")
