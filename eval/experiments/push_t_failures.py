@@ -50,6 +50,7 @@ def classify(log: dict, record: dict, scene, model, near: float = 0.8, late_s: f
     late_gain = float(cover[-1] - cover[late][0]) if late.any() else 0.0
     info = {"trial": record["trial"], "success": bool(record["task_success"]), "max_coverage": float(cover.max()),
             "final_coverage": float(cover[-1]), "pushes": len(runs),
+            "push_frames": float(np.median([e - s for s, e, _ in runs])) if runs else None,
             "switches": int(sum(a != b for a, b in zip(faces, faces[1:]))),
             "helping_pushes": float(np.mean(helped)) if helped else None, "late_pushes": late_pushes,
             "late_gain": late_gain}
@@ -86,7 +87,8 @@ def failures(eval_dir: str | Path) -> dict:
 
     return {"folder": str(folder), "trials": len(trials),
             "classes": {c: counts.get(c, 0) for c in ("success", *CLASSES)},
-            "pushes_mean": mean("pushes", trials), "switches_mean": mean("switches", trials),
+            "pushes_mean": mean("pushes", trials), "push_frames_median_mean": mean("push_frames", trials),
+            "switches_mean": mean("switches", trials),
             "helping_pushes_mean": mean("helping_pushes", trials), "per_trial": trials}
 
 
@@ -103,7 +105,8 @@ def main(argv=None) -> int:
     n = report["trials"]
     for c, k in report["classes"].items():
         print(f"{c:17s} {k:4d} / {n}")
-    print(f"pushes per trial {report['pushes_mean']}, face switches {report['switches_mean']}, "
+    print(f"pushes per trial {report['pushes_mean']} (median length {report['push_frames_median_mean']} frames), "
+          f"face switches {report['switches_mean']}, "
           f"share of pushes that reduce the pose error {report['helping_pushes_mean']}")
     print(json.dumps({k: v for k, v in report.items() if k != "per_trial"}))
     return 0
