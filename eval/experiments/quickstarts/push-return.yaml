@@ -26,7 +26,7 @@ train:
 eval: {trials: 100, workers: 2, checkpoints: latest, time_limit: 35}
 jobs: 2
 quickstart:
-  minutes: 23
+  minutes: 29
   gap: memory_gap
   # Each claim is judged at every training seed (`lcdp quickstart --seeds N`; one seed by default).
   claims:
