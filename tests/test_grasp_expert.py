@@ -163,3 +163,32 @@ def test_neutral_posture_and_images_are_the_same_for_both_modes():
     off = cam.observe()
     for name in ("overhead_image", "wrist_image"):
         assert changed(off[name], images["left"][name]) > 200, name
+
+
+def test_a_side_blind_expert_returns_independently_of_the_origin():
+    """Closed loop: the expert with its memory of the side replaced by a coin (`CoinFlipGraspExpert`),
+    8 seeds in both modes (the coin is drawn from the seed, so both origins of a seed get the same
+    coin), completes every manipulation and returns the brick where the coin says, whichever mat it
+    came from: Fisher's exact p over the origin x returned table is 1 when each seed's two trials
+    return to the same mat. The same machinery on the expert itself (4 seeds in both modes, every
+    brick back on its own mat) gives p = 0.029: the test sees a returned side that follows the origin."""
+    from lcdp.datagen.experts.grasp_return import closed_loop_records
+    from lcdp.eval.metrics import returned_side, side_independence
+
+    ctx = mp.get_context("spawn")
+    coin_jobs = [(s, m) for s in range(8) for m in ("left", "right")]
+    memory_jobs = [(s, m) for s in range(100, 104) for m in ("left", "right")]
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        coin = [r for part in pool.map(closed_loop_records, [coin_jobs[0::2], coin_jobs[1::2]], [True, True])
+                for r in part]
+        memory = [r for part in pool.map(closed_loop_records, [memory_jobs[0::2], memory_jobs[1::2]], [False, False])
+                  for r in part]
+    assert all(r["manipulation_completion"] for r in coin + memory)
+    blind = side_independence(coin, ("left", "right"))
+    assert blind["n"] == 16 and blind["fisher_p"] > 0.05, blind
+    # jobs[0::2] are the left trials, jobs[1::2] the right ones, seed by seed
+    left, right = coin[:8], coin[8:]
+    assert [returned_side(r) for r in left] == [returned_side(r) for r in right]
+    assert 0 < sum(returned_side(r) == "left" for r in left) < 8  # the coin did land both ways
+    remembered = side_independence(memory, ("left", "right"))
+    assert remembered["table"] == [[4, 0], [0, 4]] and remembered["fisher_p"] < 0.05, remembered
