@@ -223,8 +223,9 @@ def test_the_window_before_the_carry_back_is_the_same_for_both_sides():
     Power: the two demos of a seed land within about 12 um of each other (standard deviation over
     seeds), so 12 seeds know the mean to about 3.5 um, and a side offset of 25 um (about 7 standard
     errors) fails the test; the expert before the hover and re-measure at the center landed 100 um
-    apart along the carry's travel. The limits are physical (25 um, 0.1 mrad: a hundredth of a
-    pixel of the overhead camera), not statistical."""
+    apart along the carry's travel. The limits are physical (25 um, 0.1 mrad), not statistical:
+    a single seed whose grasp jumps (a discrete choice flipped by micrometres) moves a mean of 12
+    by a twelfth of the jump, and fails it too."""
     from lcdp.datagen.experts.grasp_return import windows_before_carry_back
 
     ctx = mp.get_context("spawn")
