@@ -210,9 +210,9 @@ def _side_effects(left, right):
             for name, (col, limit) in _WINDOW_LIMITS.items() if np.abs(d[:, col]).max() > limit]
 
 
-@pytest.mark.xfail(strict=False, reason="open (issue 26): after the placement change alone the gripper's height "
-                   "at the end of the descent still differed by 0.27 mm (mean over the 12 seeds, frame -6); not yet run "
-                   "after the grasp generator's depth change")
+@pytest.mark.xfail(strict=False, reason="open (issue 26): the descent from neutral onto the brick turns the "
+                   "brick's micrometres into a 0.27 mm mean difference of the gripper's height at frame -6 (12 seeds; "
+                   "the same after the grasp generator's depth change)")
 def test_the_window_before_the_carry_back_is_the_same_for_both_sides():
     """What a T_o = 8 policy sees when it must choose the mat (the 8 frames ending at the first step of
     the carry back), for 12 seeds each run in both modes. A seed fixes the center target and the
