@@ -212,7 +212,8 @@ def _side_effects(left, right):
 
 @pytest.mark.xfail(strict=False, reason="open (issue 26): the descent from neutral onto the brick turns the "
                    "brick's micrometres into a 0.27 mm mean difference of the gripper's height at frame -6 (12 seeds; "
-                   "the same after the grasp generator's depth change)")
+                   "the same after the grasp generator's depth change): the measured pose jumps by millimetres "
+                   "where the commands differ by microradians, likely a contact on the way down")
 def test_the_window_before_the_carry_back_is_the_same_for_both_sides():
     """What a T_o = 8 policy sees when it must choose the mat (the 8 frames ending at the first step of
     the carry back), for 12 seeds each run in both modes. A seed fixes the center target and the
