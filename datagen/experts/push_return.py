@@ -2,12 +2,6 @@
 
 approach -> push to center -> retreat -> neutral -> wait -> approach the far side -> push back.
 
-In scene version 2 the markers are the corners of a right isosceles triangle and the block sits at
-45 degrees, so every push is one straight push on a face: into the center up and inward, back down
-and outward. A push continued through the center heads away from the other spawn marker, and
-pushing into the center (the pusher below the block) and out of it (the pusher above) move the block
-90 degrees apart.
-
 Pushing is closed-loop at the policy rate: the pusher aims behind the block along the line to the
 goal, slides along the contacted face to cancel the block's yaw error, and advances at a bounded
 speed, slowing near the goal. The center target gets a random offset drawn independently of the
@@ -44,7 +38,7 @@ class PushExpertConfig:
     center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
-    clean_finish: float = 0.05  # m from a push's goal on, actions are not perturbed (`perturbable`)
+    clean_finish: float = 0.03  # m from a push's goal on, actions are not perturbed (`perturbable`)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -87,29 +81,20 @@ class PushReturnExpert:
         return dist <= step
 
     def _follow_waypoints(self) -> bool:
-        """One step along the waypoints; True once past the last. A waypoint the command is already at
-        takes no step: a step that moved the command by a rounding error would count as a move (and
-        execution noise would perturb it)."""
-        while self.waypoints and np.linalg.norm(self.waypoints[0] - self.command) < 1e-6:
+        while self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
             self.waypoints.pop(0)
-        if self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
-            self.waypoints.pop(0)
+            if self.waypoints:
+                return False
         return not self.waypoints
 
     def _approach_path(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
-        """Waypoints to the staging point behind the block. One below the block is reached from below
-        (toward -y); one above it (the push back down) through a lane beside the block on the
-        staging point's side, clear of its corners."""
+        """Waypoints to the staging point behind the block, passing below it (toward -y)."""
         c = self.config
         u = _unit(goal - block)
         stage = block - u * (BLOCK_HALF + PUSHER_RADIUS + c.standoff)
+        low_y = min(block[1] - c.clearance, pusher[1])
         self.push_line = (block.copy(), goal.copy())
-        if stage[1] < block[1]:
-            low_y = min(block[1] - c.clearance, pusher[1])
-            return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
-        side = np.sign(stage[0] - block[0])
-        lane = block[0] + side * (np.sqrt(2) * BLOCK_HALF + PUSHER_RADIUS + c.standoff)
-        return [np.array([lane, block[1]]), np.array([lane, stage[1]]), stage]
+        return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
 
     def _push(self, block: np.ndarray, yaw: float, goal: np.ndarray, pusher: np.ndarray) -> bool:
         """One step of closed-loop pushing along the line fixed at approach; True once at `goal`.
@@ -187,15 +172,13 @@ class PushReturnExpert:
         return self.command.copy()
 
 
-def departure_windows(jobs, frames: int = 8, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
-    """For (seed, mode) jobs: the `frames` observations (state, then proprio) ending at each demo's first
-    side-dependent action (the departure from neutral, `analytics.first_side_dependent_action`), what a
-    T_o = `frames` policy sees when it must act on the side, with datagen's execution noise of
-    `noise_std` (m) as datagen runs it. With noise, a demo whose block misses the center marker is left
-    out, as datagen would drop it; without, that is an error. A module-level function so a process
-    pool can run it (the side-independence checks)."""
+def center_poses(jobs, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
+    """For (seed, mode) jobs: the block's pose (x, y, yaw) when the expert has reached neutral after
+    pushing it to the center, with datagen's execution noise of `noise_std` (m) as datagen runs it.
+    With noise, a demo whose block misses the center marker is left out, as datagen would drop it;
+    without, that is an error. A module-level function so a process pool can run it (the
+    side-independence check of the center pose)."""
     import lcdp.envs
-    from lcdp.datagen.analytics import first_side_dependent_action
     from lcdp.datagen.rollout import ExecutionNoise, Perturbation
 
     env = lcdp.envs.make(task, cameras=False)
@@ -205,22 +188,15 @@ def departure_windows(jobs, frames: int = 8, task: str = "push-return", noise_st
         obs, info = env.reset(seed=seed, mode=mode)
         expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
         perturb = Perturbation(ExecutionNoise(noise_std, 2), env.scene.control_period, seed) if noise_std else None
-        recorded = {"state": [], "proprio": [], "action": []}
-        while True:
+        while expert.phase != "wait":
             action = expert.act(obs)
-            for key, value in (("state", obs["state"]), ("proprio", obs["proprio"]), ("action", action)):
-                recorded[key].append(value)
-            if expert.phase == "approach_return" and np.linalg.norm(action - expert.neutral) > 1e-3:
-                break  # the departure: recorded, not executed
             obs, info = env.step(action if perturb is None else perturb.executed(action, expert))
             if info["done"]:
-                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the departure from neutral")
+                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the wait at neutral")
         if [e["event"] for e in info["events"]] != ["center", "neutral"]:
             if noise_std:
                 continue
-            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the departure")
-        recorded = {k: np.asarray(v, dtype=float) for k, v in recorded.items()}
-        t_dep = first_side_dependent_action(lcdp.envs.get_task(task), env.scene, recorded)
-        rows = np.arange(t_dep - frames + 1, t_dep + 1)
-        out.append(np.concatenate([recorded["state"][rows], recorded["proprio"][rows]], axis=1))
+            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the wait")
+        out.append(obs["state"][:3])
     return np.array(out)
+
