@@ -221,6 +221,10 @@ class DatasetWriter:
             raise ValueError(
                 f"{self.path} holds a {stored!r} dataset; refusing to append {self.task_meta['task']!r} episodes"
             )
+        stored_version = str(self._root.attrs.get("scene_version", "1"))
+        if stored_version != str(self.task_meta.get("scene_version", "1")):
+            raise ValueError(f"{self.path} holds {stored!r} demos of scene version {stored_version}; refusing to "
+                             f"append demos of scene version {self.task_meta.get('scene_version')}")
         if marker is not None:
             self._truncate_partial_tail(ds)
 

@@ -113,6 +113,7 @@ class PushScene:
             fps=float(task["control_rate"]),
             time_limit=float(task["time_limit"]),
             dims={"proprio": proprio_dim, "action": 2, "state": 5},
+            scene_version=str(task.get("scene_version", 1)),
             layout={
                 "proprio": ["pusher_x", "pusher_y", "pusher_yaw"][:proprio_dim],
                 "action": ["target_x", "target_y"],
@@ -238,7 +239,7 @@ class PushReturnScene(PushScene):
         center = self.spawn_markers[mode].centroid
         noise = p["spawn_position_noise"]
         xy = (center.x + rng.uniform(-noise, noise), center.y + rng.uniform(-noise, noise))
-        yaw = np.deg2rad(rng.uniform(-p["spawn_yaw_noise_deg"], p["spawn_yaw_noise_deg"]))
+        yaw = np.deg2rad(p.get("spawn_yaw_deg", 0.0) + rng.uniform(-p["spawn_yaw_noise_deg"], p["spawn_yaw_noise_deg"]))
         return PlanarInitialCondition(mode, xy, float(yaw), tuple(p["start_xy"]))
 
     def new_monitor(self, mode: str) -> MemoryTaskMonitor:

@@ -1,5 +1,7 @@
 """Scenes, task monitor and mirroring of the pushing tasks."""
 
+import functools
+
 import numpy as np
 import pytest
 import shapely
@@ -168,25 +170,190 @@ def test_footprints_come_from_the_model_files(push_return):
         scene.spawn_markers["right"]).area < 1e-12
 
 
-@pytest.mark.parametrize("noise_std", [0.0, 0.008])
-def test_block_pose_at_center_has_the_same_distribution_for_both_sides(noise_std):
-    """Nothing but memory tells the side: 50 expert demos per side, block pose when the pusher is at
-    neutral; also with datagen's execution noise (DART), which must not leave a trace of the side."""
-    from functools import partial
-
+def _in_two_processes(function, jobs, **kwargs) -> list:
+    """`function(jobs[0::2])` and `function(jobs[1::2])` in two spawned processes (module-level functions)."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
+    from functools import partial
 
-    from scipy.stats import ks_2samp
+    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
+        return list(pool.map(partial(function, **kwargs), [jobs[0::2], jobs[1::2]]))
 
-    from lcdp.datagen.experts.push_return import center_poses
+
+@functools.lru_cache
+def _departure_windows(noise_std: float) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right): the 8-frame windows ending at the departure from neutral of 50 expert demos per
+    side (seeds 1000-1049), computed once per noise level for the tests below."""
+    from lcdp.datagen.experts.push_return import departure_windows
 
     jobs = [(1000 + seed, mode) for seed in range(50) for mode in ("left", "right")]
-    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as pool:
-        halves = list(pool.map(partial(center_poses, noise_std=noise_std), [jobs[0::2], jobs[1::2]]))
-    left, right = halves  # jobs alternate left, right
+    left, right = _in_two_processes(departure_windows, jobs, frames=8, noise_std=noise_std)  # jobs alternate
+    return left, right
+
+
+@pytest.mark.parametrize("noise_std", [0.0, 0.008])
+def test_what_a_short_policy_sees_before_leaving_neutral_is_the_same_for_both_sides(noise_std):
+    """Nothing but memory tells the side. For 50 expert demos per side, the 8 frames (state and
+    proprio) ending at the departure from neutral, the first side-dependent action: all that a T_o = 4
+    or 8 policy sees when it must choose the marker. Also with datagen's execution noise (DART) at
+    twice the quickstart's 4 mm, which must not leave a trace of the side either.
+
+    In those frames the pusher rests at the one neutral point and the block lies still at the center,
+    so the windows come down to the block's pose, compared per side: the difference of the means has
+    a standard error of 0.2 pooled standard deviations at 50 demos per side, so a true shift of 0.7 SD
+    in x, y or yaw fails the 0.35 SD bound with probability >= 0.95; the KS test catches a change of
+    shape (how yaw goes with position is the next test). A cross-validated logistic classifier on the whole K = 4 and K = 8 windows (the one `lcdp
+    dataset side-cue` uses) must not read the side: the lower end of its Wilson interval <= 0.5 means
+    an accuracy below about 0.6 on 100 demos, and a cue it reads at 0.7 fails that with probability
+    about 0.99.
+    """
+    from scipy.stats import ks_2samp
+
+    from lcdp.eval.experiments.side_cue import cross_validated_accuracy
+    from lcdp.eval.metrics import rate
+
+    neutral = np.array(envs.make("push-return", cameras=False).scene.neutral_xy)
+    left, right = _departure_windows(noise_std)
     assert min(len(left), len(right)) >= 40  # with noise, the few whose block misses the center are left out
-    spread = np.sqrt((left.var(0) + right.var(0)) / 2)
+    for windows in (left, right):
+        # state and proprio at neutral in every frame but the departure's own: with noise, the expert's
+        # first step of the way out (a rounding error from the rest point) is already executed perturbed,
+        # by noise drawn apart from the side
+        pusher = np.concatenate([windows[:, :-1, 3:5], windows[:, :-1, 5:7]], axis=1)
+        assert np.abs(pusher - neutral).max() < 1e-3
+        assert np.abs(windows[:, :, :3] - windows[:, -1:, :3]).max() < 1e-4  # the block lies still
+    poses = [windows[:, -1, :3] for windows in (left, right)]
+    spread = np.sqrt((poses[0].var(0) + poses[1].var(0)) / 2)
     for j, name in enumerate(("x", "y", "yaw")):
-        assert abs(left[:, j].mean() - right[:, j].mean()) < 0.35 * spread[j], name
-        assert ks_2samp(left[:, j], right[:, j]).pvalue > 0.01, name
+        assert abs(poses[0][:, j].mean() - poses[1][:, j].mean()) < 0.35 * spread[j], name
+        assert ks_2samp(poses[0][:, j], poses[1][:, j]).pvalue > 0.01, name
+    labels = np.repeat([0, 1], [len(left), len(right)])
+    for frames in (4, 8):
+        x = np.concatenate([left, right])[:, -frames:]
+        correct, n = cross_validated_accuracy(x, labels, resolution=2e-4)  # 0.2 mm, 0.2 mrad
+        assert rate(correct, n)["ci95"][0] <= 0.5, (frames, correct, n)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "open (issue 26): in scene version 1 the expert's steering leaves the block's yaw at the center tied "
+    "to its cross-track error, and the pushes of the two sides run in opposite directions along x, so "
+    "yaw goes with y with opposite signs: corr(yaw, y) -0.50 left, +0.58 right (noise-free, 50 demos per side)"))
+def test_how_the_yaw_at_the_center_goes_with_position_is_the_same_for_both_sides():
+    """The per-coordinate checks above miss a cue in how the coordinates go together. A push steered
+    back onto its line ends with a yaw tied to the cross-track error, with a sign set by the push
+    direction, which the two sides mirror: then the side shows in the sign of corr(yaw, y) although
+    neither yaw nor y alone tells it. For the noise-free windows of the test above, the correlations of
+    yaw with x and with y (Fisher's z, standard error 0.21 for the difference at 50 demos per side)
+    must agree within 3 standard errors."""
+    left, right = _departure_windows(0.0)
+    poses = [windows[:, -1, :3] for windows in (left, right)]
+    for j, name in ((0, "x"), (1, "y")):
+        z = [np.arctanh(np.corrcoef(p[:, 2], p[:, j])[0, 1]) for p in poses]
+        assert abs(z[0] - z[1]) < 3 * np.sqrt(1 / (len(left) - 3) + 1 / (len(right) - 3)), ("yaw with", name, z)
+
+
+def _push_into_center(env, seed: int, mode: str):
+    """Run the expert, with the quickstart's execution noise, until it has pushed the block into the
+    center; (obs, info, expert, the block's positions over that run)."""
+    from lcdp.datagen.rollout import ExecutionNoise, Perturbation
+
+    expert = PushReturnExpert(env.scene)
+    obs, info = env.reset(seed=seed, mode=mode)
+    expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
+    perturb = Perturbation(ExecutionNoise(0.004, 2), env.scene.control_period, seed)
+    blocks = [obs["state"][:2]]
+    while expert.phase in ("approach_center", "push_center"):
+        obs, info = env.step(perturb.executed(expert.act(obs), expert))
+        blocks.append(obs["state"][:2])
+    return obs, info, expert, np.array(blocks, dtype=float)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "open (issue 26): scene version 1 puts the three markers on one line, so a push carried on through the "
+    "center reaches the other spawn marker (the pass-through confound of the short-context policies)"))
+def test_a_push_carried_on_through_the_center_passes_the_other_marker(push_return):
+    """The confound of scene version 1 (all markers on one line): a short-context policy that kept
+    pushing at the end of the push into the center delivered the block onto the other spawn marker,
+    and the end of the push in looked like the start of the push out. For expert demos with the
+    quickstart's execution noise, 3 per side, the block's direction of motion over the last 2 cm
+    of its push into the center:
+    1. its footprint swept along that line to the table's edge keeps >= 3 cm from the other marker;
+    2. a pusher driven on along it at push speed for 8 s never lands the block on a marker, and the
+       block keeps >= 3 cm from the other one;
+    3. the expert's push out of the center, toward either marker, leaves >= 45 degrees off that
+       direction.
+    """
+    scene = push_return.scene
+    reach = 2 * float(np.max(np.abs(scene.table.bounds)))
+    for seed in (1, 2, 3):
+        for mode in ("left", "right"):
+            obs, info, expert, blocks = _push_into_center(push_return, seed, mode)
+            assert [e["event"] for e in info["events"]] == ["center"]
+            travelled = np.cumsum(np.linalg.norm(np.diff(blocks[::-1], axis=0), axis=1))
+            end, before = blocks[-1], blocks[::-1][1 + int(np.searchsorted(travelled, 0.02))]
+            direction = (end - before) / np.linalg.norm(end - before)
+            other = scene.spawn_markers["right" if mode == "left" else "left"]
+            block = scene.object_polygon(obs["state"])
+            swept = shapely.union_all([shapely.affinity.translate(block, *(direction * d))
+                                       for d in np.arange(0.0, reach, 0.005)])
+            assert swept.distance(other) >= 0.03, (seed, mode, swept.distance(other))
+            for coin in scene.spawn_markers:
+                out = expert.spawn[coin] - end
+                angle = np.degrees(np.arccos(direction @ out / np.linalg.norm(out)))
+                assert angle >= 45, (seed, mode, coin, angle)
+            target = obs["state"][3:5].astype(float)
+            closest = np.inf
+            for _ in range(80):
+                target = target + direction * expert.config.push_speed * scene.control_period
+                obs, info = push_return.step(target)
+                closest = min(closest, scene.object_polygon(obs["state"]).distance(other))
+            assert not any(e["event"] == "returned" for e in info["events"]), (seed, mode, info["events"])
+            assert closest >= 0.03, (seed, mode, closest)
+
+
+class _CoinExpert(PushReturnExpert):
+    """The expert with its memory replaced by a coin: it returns the block to `coin`'s marker."""
+
+    coin = "left"
+
+    def reset(self, initial_condition, rng):
+        super().reset(initial_condition, rng)
+        self.return_goal = self.spawn[self.coin]
+
+
+def test_a_side_blind_expert_returns_by_its_coin_and_always_through_neutral(push_return):
+    """Closed loop, with the quickstart's execution noise: the expert whose return goal is a coin flip
+    drawn apart from the origin completes every trial through neutral and puts the block on the
+    coin's marker, from either side, so the returned side is independent of the origin (Fisher's
+    exact p > 0.05; 4 trials per side, the coins balanced within each side). Nothing in the scene
+    steers the return toward or away from the origin, and no trial lands on a marker without
+    visiting neutral."""
+    from scipy.stats import fisher_exact
+
+    from lcdp.datagen.rollout import ExecutionNoise
+
+    expert = _CoinExpert(push_return.scene)
+    coins = np.random.default_rng(0).permutation(["left", "left", "right", "right"])
+    table = np.zeros((2, 2), dtype=int)
+    for i, mode in enumerate(("left", "right")):
+        for seed, coin in enumerate(coins if mode == "left" else coins[::-1], start=20):
+            expert.coin = coin
+            episode = run_episode(push_return, expert, seed=seed, mode=mode, noise=ExecutionNoise(0.004, 2))
+            events = episode.outcome["events"]
+            assert [e["event"] for e in events] == ["center", "neutral", "returned"], (seed, mode, events)
+            assert events[-1]["detail"] == coin, (seed, mode, coin)
+            table[i, ("left", "right").index(coin)] += 1
+    assert fisher_exact(table).pvalue > 0.05
+
+
+def test_datasets_record_the_scene_version_and_refuse_demos_of_another(push_return, tmp_path):
+    """The scene's version (the scenario's `scene_version`, 1 for the markers on one line) is recorded
+    in every dataset; demos of another version are another scene, so the two do not mix in one
+    dataset."""
+    from lcdp.datagen.dataset import DatasetWriter
+
+    meta = push_return.scene.spec.to_meta()
+    assert meta["scene_version"] == "1"
+    DatasetWriter(tmp_path / "other.zarr", {**meta, "scene_version": "2"})
+    with pytest.raises(ValueError, match="scene version 2"):
+        DatasetWriter(tmp_path / "other.zarr", meta)

@@ -172,13 +172,15 @@ class PushReturnExpert:
         return self.command.copy()
 
 
-def center_poses(jobs, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
-    """For (seed, mode) jobs: the block's pose (x, y, yaw) when the expert has reached neutral after
-    pushing it to the center, with datagen's execution noise of `noise_std` (m) as datagen runs it.
-    With noise, a demo whose block misses the center marker is left out, as datagen would drop it;
-    without, that is an error. A module-level function so a process pool can run it (the
-    side-independence check of the center pose)."""
+def departure_windows(jobs, frames: int = 8, task: str = "push-return", noise_std: float = 0.0) -> np.ndarray:
+    """For (seed, mode) jobs: the `frames` observations (state, then proprio) ending at each demo's first
+    side-dependent action (the departure from neutral, `analytics.first_side_dependent_action`), what a
+    T_o = `frames` policy sees when it must act on the side, with datagen's execution noise of
+    `noise_std` (m) as datagen runs it. With noise, a demo whose block misses the center marker is left
+    out, as datagen would drop it; without, that is an error. A module-level function so a process
+    pool can run it (the side-independence checks)."""
     import lcdp.envs
+    from lcdp.datagen.analytics import first_side_dependent_action
     from lcdp.datagen.rollout import ExecutionNoise, Perturbation
 
     env = lcdp.envs.make(task, cameras=False)
@@ -188,15 +190,22 @@ def center_poses(jobs, task: str = "push-return", noise_std: float = 0.0) -> np.
         obs, info = env.reset(seed=seed, mode=mode)
         expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
         perturb = Perturbation(ExecutionNoise(noise_std, 2), env.scene.control_period, seed) if noise_std else None
-        while expert.phase != "wait":
+        recorded = {"state": [], "proprio": [], "action": []}
+        while True:
             action = expert.act(obs)
+            for key, value in (("state", obs["state"]), ("proprio", obs["proprio"]), ("action", action)):
+                recorded[key].append(value)
+            if expert.phase == "approach_return" and np.linalg.norm(action - expert.neutral) > 1e-3:
+                break  # the departure: recorded, not executed
             obs, info = env.step(action if perturb is None else perturb.executed(action, expert))
             if info["done"]:
-                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the wait at neutral")
+                raise RuntimeError(f"seed {seed} ({mode}): the episode ended before the departure from neutral")
         if [e["event"] for e in info["events"]] != ["center", "neutral"]:
             if noise_std:
                 continue
-            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the wait")
-        out.append(obs["state"][:3])
+            raise RuntimeError(f"seed {seed} ({mode}): events {info['events']} before the departure")
+        recorded = {k: np.asarray(v, dtype=float) for k, v in recorded.items()}
+        t_dep = first_side_dependent_action(lcdp.envs.get_task(task), env.scene, recorded)
+        rows = np.arange(t_dep - frames + 1, t_dep + 1)
+        out.append(np.concatenate([recorded["state"][rows], recorded["proprio"][rows]], axis=1))
     return np.array(out)
-
