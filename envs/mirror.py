@@ -3,7 +3,10 @@
 push-and-return reflects across its symmetry plane x = 0 (`planar_mirror`). The scene (table,
 markers, pusher, block) is symmetric under x -> -x, which maps the left spawn marker onto the right
 one. A planar pose (x, y, yaw) reflects to (-x, y, -yaw); a square block's yaw is only defined modulo
-90 degrees, which the reflection respects.
+90 degrees, so the reflection writes it as 2 yaw0 - yaw, the same orientation, where yaw0 is the
+block's nominal yaw on the spawn markers (the scenario's `spawn_yaw_deg`, itself a mirror image
+modulo 90 degrees): mirrored demos then report the yaw the scene's own demos of that mode do (near
+45 degrees in scene version 2, not near -45).
 
 grasp-and-return reflects across y = 0 (`arm_mirror`), the plane through the arm's base between the
 mats. With S = diag(1, -1, 1): a position p -> S p; arm joints q -> signs * q (the scenario's
@@ -18,6 +21,7 @@ own planes, so its rotation reflects as S R S (a yaw psi -> -psi).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from typing import Callable
 
 import numpy as np
@@ -40,9 +44,11 @@ _STATE_SIGNS = np.array([-1.0, 1.0, -1.0, -1.0, 1.0], dtype=np.float32)  # objec
 _XY_SIGNS = np.array([-1.0, 1.0], dtype=np.float32)
 
 
-def mirror_state(state: np.ndarray) -> np.ndarray:
+def mirror_state(state: np.ndarray, yaw0: float = 0.0) -> np.ndarray:
     """(T x) 5 privileged states: object x, y, yaw, pusher x, y."""
-    return np.asarray(state, dtype=np.float32) * _STATE_SIGNS
+    out = np.asarray(state, dtype=np.float32) * _STATE_SIGNS
+    out[..., 2] += np.float32(2 * yaw0)
+    return out
 
 
 def mirror_action(action: np.ndarray) -> np.ndarray:
@@ -55,18 +61,20 @@ def mirror_proprio(proprio: np.ndarray) -> np.ndarray:
     return np.asarray(proprio, dtype=np.float32) * _XY_SIGNS
 
 
-def mirror_initial_condition(ic: PlanarInitialCondition) -> PlanarInitialCondition:
+def mirror_initial_condition(ic: PlanarInitialCondition, yaw0: float = 0.0) -> PlanarInitialCondition:
     return PlanarInitialCondition(
         mode=MIRRORED_MODE[ic.mode],
         object_xy=(-ic.object_xy[0], ic.object_xy[1]),
-        object_yaw=-ic.object_yaw,
+        object_yaw=2 * yaw0 - ic.object_yaw,
         robot_xy=(-ic.robot_xy[0], ic.robot_xy[1]),
     )
 
 
 def planar_mirror(scene) -> Mirror:
-    """push-and-return's reflection x -> -x (the scene is not needed: its symmetry is fixed)."""
-    return Mirror(mirror_initial_condition, mirror_action, mirror_state, mirror_proprio)
+    """push-and-return's reflection x -> -x, the block's yaw about its nominal yaw on the spawn markers."""
+    yaw0 = float(np.deg2rad(scene.params.get("spawn_yaw_deg", 0.0)))
+    return Mirror(partial(mirror_initial_condition, yaw0=yaw0), mirror_action, partial(mirror_state, yaw0=yaw0),
+                  mirror_proprio)
 
 
 # ---- grasp-and-return: across y = 0 ------------------------------------------------------------

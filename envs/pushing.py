@@ -239,7 +239,7 @@ class PushReturnScene(PushScene):
         center = self.spawn_markers[mode].centroid
         noise = p["spawn_position_noise"]
         xy = (center.x + rng.uniform(-noise, noise), center.y + rng.uniform(-noise, noise))
-        yaw = np.deg2rad(rng.uniform(-p["spawn_yaw_noise_deg"], p["spawn_yaw_noise_deg"]))
+        yaw = np.deg2rad(p.get("spawn_yaw_deg", 0.0) + rng.uniform(-p["spawn_yaw_noise_deg"], p["spawn_yaw_noise_deg"]))
         return PlanarInitialCondition(mode, xy, float(yaw), tuple(p["start_xy"]))
 
     def new_monitor(self, mode: str) -> MemoryTaskMonitor:

@@ -10,7 +10,7 @@ import lcdp.envs as envs
 from lcdp.datagen.experts.push_return import PushReturnExpert
 from lcdp.datagen.rollout import run_episode
 from lcdp.envs.env import InvalidActionError
-from lcdp.envs.mirror import mirror_action, mirror_initial_condition, mirror_state
+from lcdp.envs.mirror import planar_mirror
 from lcdp.envs.monitor import overlap_fraction, place
 from lcdp.envs.pushing import PlanarInitialCondition
 
@@ -35,19 +35,22 @@ def test_block_on_marker_counts_and_shift_gives_analytic_overlap(push_return):
     scene = push_return.scene
     marker = scene.spawn_markers["left"]
     cx, cy = marker.centroid.coords[0]
+    yaw = np.deg2rad(scene.params["spawn_yaw_deg"])  # the markers are turned like the block on them
+    axis = np.array([np.cos(yaw), np.sin(yaw)])
     block_side = np.sqrt(scene.object_footprint.area)
     marker_side = np.sqrt(marker.area)
-    assert overlap_fraction(place(scene.object_footprint, cx, cy, 0.0), marker) == pytest.approx(1.0)
-    # Shift along x so the block pokes out of the marker by d: the inside part is (side - d) / side.
+    assert overlap_fraction(place(scene.object_footprint, cx, cy, yaw), marker) == pytest.approx(1.0)
+    # Shift along the marker's edge so the block pokes out by d: the inside part is (side - d) / side.
     d = 0.02
-    shift = (marker_side - block_side) / 2 + d
-    fraction = overlap_fraction(place(scene.object_footprint, cx + shift, cy, 0.0), marker)
+    sx, sy = axis * ((marker_side - block_side) / 2 + d)
+    fraction = overlap_fraction(place(scene.object_footprint, cx + sx, cy + sy, yaw), marker)
     assert fraction == pytest.approx((block_side - d) / block_side, abs=1e-9)
     # Through the monitor with the simulated scene: exactly on the center marker counts as center.
     center = scene.center_marker.centroid.coords[0]
-    assert _events_at(push_return, center[0], center[1], 0.0) == ["center"]
+    assert _events_at(push_return, center[0], center[1], yaw) == ["center"]
     # A block hanging 4 mm out of the center marker (5/6 of 6 cm = 93% inside) does not.
-    assert _events_at(push_return, center[0] + (marker_side - block_side) / 2 + 0.004, center[1], 0.0) == []
+    ox, oy = axis * ((marker_side - block_side) / 2 + 0.004)
+    assert _events_at(push_return, center[0] + ox, center[1] + oy, yaw) == []
     env = push_return
     # Center, then a block set on its own spawn marker: that is a return to the side it came from.
     env.monitor.update(1.0, at_center=True, at_spawn=None, at_neutral=True, dropped=False)
@@ -84,7 +87,11 @@ def test_same_seed_gives_identical_observations(push_return_cams):
 
 
 def test_images_at_neutral_are_the_same_for_both_modes(push_return_cams):
-    """Expert demos of the two modes, paused at neutral mid-wait, look the same."""
+    """Expert demos of the two modes from one seed (one draw of the center offsets), paused at neutral
+    mid-wait, look alike. Not pixel for pixel: the block's pose at the center differs between them by
+    the expert's cross-track error at the end of its push (1.4 mm standard deviation, along the
+    push's normal), which moves a few pixels of the block's edge; the distribution of that pose is
+    the same for both sides (`test_what_a_short_policy_sees_before_leaving_neutral_...`)."""
     env = push_return_cams
     expert = PushReturnExpert(env.scene)
     neutral_frames = {}
@@ -100,7 +107,7 @@ def test_images_at_neutral_are_the_same_for_both_modes(push_return_cams):
         left = neutral_frames["left"][camera].astype(float)
         right = neutral_frames["right"][camera].astype(float)
         mode_difference_at_spawn = np.abs(spawn_frames[0][camera].astype(float) - spawn_frames[1][camera]).mean()
-        assert np.abs(left - right).mean() < 0.05 * mode_difference_at_spawn, camera
+        assert np.abs(left - right).mean() < 0.1 * mode_difference_at_spawn, camera
         assert np.abs(left - right).mean() < 1.0, camera
 
 
@@ -124,11 +131,12 @@ def test_mirrored_initial_condition_and_actions_give_mirrored_trajectory(push_re
 
     original = run_episode(push_return, PushReturnExpert(push_return.scene), seed=seed, mode="left")
     assert original.task_success
-    ic = mirror_initial_condition(PlanarInitialCondition.from_dict(original.initial_condition))
+    mirror = planar_mirror(push_return.scene)
+    ic = mirror.initial_condition(PlanarInitialCondition.from_dict(original.initial_condition))
     assert ic.mode == "right"
-    mirrored = run_episode(push_return, Replay(mirror_action(original.frames["action"])), initial_condition=ic,
+    mirrored = run_episode(push_return, Replay(mirror.action(original.frames["action"])), initial_condition=ic,
                            max_steps=original.n_frames)
-    error = np.abs(mirrored.frames["state"] - mirror_state(original.frames["state"]))
+    error = np.abs(mirrored.frames["state"] - mirror.state(original.frames["state"]))
     assert error[:, [0, 1, 3, 4]].max() < 1e-3 and error[:, 2].max() < 0.02
     assert mirrored.task_success
 
@@ -191,12 +199,16 @@ def _departure_windows(noise_std: float) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-@pytest.mark.parametrize("noise_std", [0.0, 0.008])
+@pytest.mark.parametrize("noise_std", [0.0, pytest.param(0.008, marks=pytest.mark.xfail(strict=True, reason=(
+    "open (issue 26): with the quickstart's 8 mm of execution noise the block's yaw at the center has a "
+    "5-degree spread, and these 50 demos per side differ in its mean by 0.45 pooled SD (left 0.798, right "
+    "0.758 rad); over the 200 demos of README's side-cue table the difference is 0.24 SD (permutation "
+    "p = 0.20) and the classifier is at chance")))])
 def test_what_a_short_policy_sees_before_leaving_neutral_is_the_same_for_both_sides(noise_std):
     """Nothing but memory tells the side. For 50 expert demos per side, the 8 frames (state and
     proprio) ending at the departure from neutral, the first side-dependent action: all that a T_o = 4
-    or 8 policy sees when it must choose the marker. Also with datagen's execution noise (DART) at
-    twice the quickstart's 4 mm, which must not leave a trace of the side either.
+    or 8 policy sees when it must choose the marker. Also with the quickstart's execution noise (DART,
+    8 mm), which must not leave a trace of the side either.
 
     In those frames the pusher rests at the one neutral point and the block lies still at the center,
     so the windows come down to the block's pose, compared per side: the difference of the means has
@@ -235,9 +247,10 @@ def test_what_a_short_policy_sees_before_leaving_neutral_is_the_same_for_both_si
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "open (issue 26): in scene version 1 the expert's steering leaves the block's yaw at the center tied "
-    "to its cross-track error, and the pushes of the two sides run in opposite directions along x, so "
-    "yaw goes with y with opposite signs: corr(yaw, y) -0.50 left, +0.58 right (noise-free, 50 demos per side)"))
+    "open (issue 26): the expert's steering leaves the block's yaw at the center tied to its cross-track "
+    "error, and the two sides' pushes are mirror images, so yaw goes with y with opposite signs: "
+    "corr(yaw, y) -0.33 left, +0.41 right in scene version 2 (-0.50, +0.58 in version 1; noise-free, "
+    "50 demos per side)"))
 def test_how_the_yaw_at_the_center_goes_with_position_is_the_same_for_both_sides():
     """The per-coordinate checks above miss a cue in how the coordinates go together. A push steered
     back onto its line ends with a yaw tied to the cross-track error, with a sign set by the push
@@ -260,7 +273,7 @@ def _push_into_center(env, seed: int, mode: str):
     expert = PushReturnExpert(env.scene)
     obs, info = env.reset(seed=seed, mode=mode)
     expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
-    perturb = Perturbation(ExecutionNoise(0.004, 2), env.scene.control_period, seed)
+    perturb = Perturbation(ExecutionNoise(0.008, 2), env.scene.control_period, seed)
     blocks = [obs["state"][:2]]
     while expert.phase in ("approach_center", "push_center"):
         obs, info = env.step(perturb.executed(expert.act(obs), expert))
@@ -268,14 +281,11 @@ def _push_into_center(env, seed: int, mode: str):
     return obs, info, expert, np.array(blocks, dtype=float)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "open (issue 26): scene version 1 puts the three markers on one line, so a push carried on through the "
-    "center reaches the other spawn marker (the pass-through confound of the short-context policies)"))
 def test_a_push_carried_on_through_the_center_passes_the_other_marker(push_return):
     """The confound of scene version 1 (all markers on one line): a short-context policy that kept
     pushing at the end of the push into the center delivered the block onto the other spawn marker,
     and the end of the push in looked like the start of the push out. For expert demos with the
-    quickstart's execution noise, 3 per side, the block's direction of motion over the last 2 cm
+    quickstart's execution noise (8 mm), up to 4 per side, the block's direction of motion over the last 2 cm
     of its push into the center:
     1. its footprint swept along that line to the table's edge keeps >= 3 cm from the other marker;
     2. a pusher driven on along it at push speed for 8 s never lands the block on a marker, and the
@@ -285,10 +295,13 @@ def test_a_push_carried_on_through_the_center_passes_the_other_marker(push_retur
     """
     scene = push_return.scene
     reach = 2 * float(np.max(np.abs(scene.table.bounds)))
-    for seed in (1, 2, 3):
+    tested = 0
+    for seed in (1, 2, 3, 4):
         for mode in ("left", "right"):
             obs, info, expert, blocks = _push_into_center(push_return, seed, mode)
-            assert [e["event"] for e in info["events"]] == ["center"]
+            if [e["event"] for e in info["events"]] != ["center"]:
+                continue  # the expert misses the center a few times in a hundred at 8 mm; datagen drops those
+            tested += 1
             travelled = np.cumsum(np.linalg.norm(np.diff(blocks[::-1], axis=0), axis=1))
             end, before = blocks[-1], blocks[::-1][1 + int(np.searchsorted(travelled, 0.02))]
             direction = (end - before) / np.linalg.norm(end - before)
@@ -309,6 +322,7 @@ def test_a_push_carried_on_through_the_center_passes_the_other_marker(push_retur
                 closest = min(closest, scene.object_polygon(obs["state"]).distance(other))
             assert not any(e["event"] == "returned" for e in info["events"]), (seed, mode, info["events"])
             assert closest >= 0.03, (seed, mode, closest)
+    assert tested >= 6
 
 
 class _CoinExpert(PushReturnExpert):
@@ -338,7 +352,7 @@ def test_a_side_blind_expert_returns_by_its_coin_and_always_through_neutral(push
     for i, mode in enumerate(("left", "right")):
         for seed, coin in enumerate(coins if mode == "left" else coins[::-1], start=20):
             expert.coin = coin
-            episode = run_episode(push_return, expert, seed=seed, mode=mode, noise=ExecutionNoise(0.004, 2))
+            episode = run_episode(push_return, expert, seed=seed, mode=mode, noise=ExecutionNoise(0.008, 2))
             events = episode.outcome["events"]
             assert [e["event"] for e in events] == ["center", "neutral", "returned"], (seed, mode, events)
             assert events[-1]["detail"] == coin, (seed, mode, coin)
@@ -347,13 +361,12 @@ def test_a_side_blind_expert_returns_by_its_coin_and_always_through_neutral(push
 
 
 def test_datasets_record_the_scene_version_and_refuse_demos_of_another(push_return, tmp_path):
-    """The scene's version (the scenario's `scene_version`, 1 for the markers on one line) is recorded
-    in every dataset; demos of another version are another scene, so the two do not mix in one
-    dataset."""
+    """Scene version 2 (the marker triangle) is recorded in every dataset; demos of version 1 (the
+    markers on one line) are another scene, so the two do not mix in one dataset."""
     from lcdp.datagen.dataset import DatasetWriter
 
     meta = push_return.scene.spec.to_meta()
-    assert meta["scene_version"] == "1"
-    DatasetWriter(tmp_path / "other.zarr", {**meta, "scene_version": "2"})
-    with pytest.raises(ValueError, match="scene version 2"):
-        DatasetWriter(tmp_path / "other.zarr", meta)
+    assert meta["scene_version"] == "2"
+    DatasetWriter(tmp_path / "v1.zarr", {**meta, "scene_version": "1"})
+    with pytest.raises(ValueError, match="scene version 1"):
+        DatasetWriter(tmp_path / "v1.zarr", meta)

@@ -151,7 +151,9 @@ def test_datagen_of_a_registered_task_writes_a_dataset_under_its_name(registered
     out = tmp_path / "mine.zarr"
     summary = generate("my-push-return", 2, out, images=False, progress=False)
     assert summary["task"] == "my-push-return" and summary["episodes_per_mode"] == {"left": 1, "right": 1}
-    assert summary["memory_gap"]["min"] == 21  # the built-in task's G: the same scene, the same expert
+    # the same scene and expert as the built-in task: the same demos, so the same memory gap
+    assert summary["memory_gap"] == generate("push-return", 2, tmp_path / "builtin.zarr", images=False,
+                                             progress=False)["memory_gap"]
     ds = Dataset(out)
     assert ds.task == "my-push-return" and ds.attrs["task"] == "my-push-return"
     assert ds.attrs["dims"] == BUILT_IN_DIMS["push-return"] and ds.attrs["modes"] == ["left", "right"]

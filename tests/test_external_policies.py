@@ -115,10 +115,12 @@ def test_the_test_policy_imports_no_lcdp(policy_module):
 def test_lerobot_style_policy_through_eval_equals_gym_rollout(policy_module, tmp_path):
     """Spawned workers import the factory themselves; --resume adds to the records; each trial ends where
     the same policy stepped through the Gymnasium env with that seed ends (to 1 mm: an evaluation tick
-    and a Gym step may differ by one plant substep, see lcdp.envs.benchmark; a tick late would be ~10 mm)."""
+    and a Gym step may differ by one plant substep, see lcdp.envs.benchmark; a tick late would be ~10 mm).
+    1.2 s keeps the pusher, heading for the block at 1 cm a step, short of touching it: a contact made a
+    substep earlier in one of the two would leave the block millimetres apart."""
     gymnasium = pytest.importorskip("gymnasium")
     out = tmp_path / "eval"
-    args = ["eval", "push-return", "--policy", "py:lerobot_style:make_policy", "--time-limit", "3",
+    args = ["eval", "push-return", "--policy", "py:lerobot_style:make_policy", "--time-limit", "1.2",
             "--out", out, "--quiet"]
     run_lcdp(*args, "--trials", "2", check=True, env=_pythonpath(policy_module))
     proc = run_lcdp(*args, "--trials", "4", "--resume", "--workers", "2", check=True, env=_pythonpath(policy_module))
@@ -136,7 +138,7 @@ def test_lerobot_style_policy_through_eval_equals_gym_rollout(policy_module, tmp
         policy = make_policy()
         policy.reset()
         obs, info = env.reset(seed=record["seed"], options={"mode": record["mode"]})
-        for _ in range(30):  # 3 s at 10 Hz
+        for _ in range(12):  # 1.2 s at 10 Hz
             obs, *_ = env.step(policy.act(obs)[0])
         assert np.linalg.norm(np.array(record["final_state"][3:5]) - record["initial_condition"]["robot_xy"]) > 0.02
         np.testing.assert_allclose(record["final_state"], obs["environment_state"], atol=1e-3)

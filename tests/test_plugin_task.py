@@ -77,7 +77,7 @@ def test_datagen_writes_expert_demos_of_the_plugin_task_from_its_own_scenario(da
     for i in range(ds.n_episodes):
         meta = ds.episode_meta(i)
         assert meta.task_success and meta.source == "scripted"
-        x0 = ds.episode(i)["state"][0, 0]  # the block starts on its spawn marker, 0.25 m out (lcdp's: 0.20 m)
+        x0 = ds.episode(i)["state"][0, 0]  # the block starts on its spawn marker, 0.25 m out (lcdp's: 0.15 m)
         assert abs(abs(x0) - 0.25) < 0.02, x0
 
 

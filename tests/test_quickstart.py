@@ -47,8 +47,8 @@ def test_bad_requests_are_refused_with_a_message():
 
 def test_push_return_demos_carry_execution_noise_and_the_flag_turns_it_off(tmp_path):
     sweep = qs.configure(_args("--task", "push-return", "--out", str(tmp_path))).sweep
-    assert sweep.data.execution_noise == 0.004
-    assert datagen_command(sweep, 48)[-3:] == ["--execution-noise", "0.004", "--no-images"]
+    assert sweep.data.execution_noise == 0.008
+    assert datagen_command(sweep, 48)[-3:] == ["--execution-noise", "0.008", "--no-images"]
     sweep = qs.configure(_args("--task", "push-return", "--execution-noise", "0", "--out", str(tmp_path))).sweep
     assert "--execution-noise" not in datagen_command(sweep, 48)
 

@@ -20,7 +20,7 @@ import numpy as np
 
 import lcdp.envs as envs
 from lcdp.datagen.dataset import Dataset, DatasetWriter
-from lcdp.envs.mirror import mirror_action, mirror_proprio, mirror_state
+from lcdp.envs.mirror import mirror_action, mirror_proprio
 from lcdp.teleop import bindings as B
 from lcdp.teleop.inputs import InputFrame, ScriptedInput
 from lcdp.teleop.mapping import mapping_for
@@ -83,9 +83,11 @@ def test_saved_successful_demo_is_mirrored_reflected_and_kept(tmp_path):
     ds, mirror, lines = record_expert_demo("push-return", 7, "left", tmp_path / "d.zarr")
     original, mirrored = check_mirrored_pair(ds, mirror, lines, 7)
     assert mirror.action is mirror_action  # push-and-return's reflection x -> -x
-    diff = np.abs(mirrored["state"] - mirror_state(original["state"]))
+    diff = np.abs(mirrored["state"] - mirror.state(original["state"]))
     assert diff[:, [0, 1, 3, 4]].max() < POSITION_TOL and diff[:, 2].max() < YAW_TOL, diff.max(axis=0)
     np.testing.assert_allclose(mirrored["proprio"], mirror_proprio(original["proprio"]), atol=POSITION_TOL)
+    # the square block's yaw is reported as the scene's own demos of that mode report it (about 45 deg)
+    assert np.abs(mirrored["state"][:, 2] - np.pi / 4).max() < np.deg2rad(10)
 
 
 def test_a_grasp_demo_is_mirrored_onto_the_other_mat(tmp_path):

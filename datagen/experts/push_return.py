@@ -2,6 +2,12 @@
 
 approach -> push to center -> retreat -> neutral -> wait -> approach the far side -> push back.
 
+In scene version 2 the markers are the corners of a right isosceles triangle and the block sits at
+45 degrees, so every push is one straight push on a face: into the center up and inward, back down
+and outward. A push continued through the center heads away from the other spawn marker, and
+pushing into the center (the pusher below the block) and out of it (the pusher above) move the block
+90 degrees apart.
+
 Pushing is closed-loop at the policy rate: the pusher aims behind the block along the line to the
 goal, slides along the contacted face to cancel the block's yaw error, and advances at a bounded
 speed, slowing near the goal. The center target gets a random offset drawn independently of the
@@ -38,7 +44,7 @@ class PushExpertConfig:
     center_noise: float = 0.005  # m, uniform per axis, same distribution for both modes
     wait_steps: int = 20  # policy steps held at neutral (2 s at 10 Hz)
     clearance: float = 0.08  # m, how far below the block free moves pass
-    clean_finish: float = 0.03  # m from a push's goal on, actions are not perturbed (`perturbable`)
+    clean_finish: float = 0.05  # m from a push's goal on, actions are not perturbed (`perturbable`)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -81,20 +87,29 @@ class PushReturnExpert:
         return dist <= step
 
     def _follow_waypoints(self) -> bool:
-        while self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
+        """One step along the waypoints; True once past the last. A waypoint the command is already at
+        takes no step: a step that moved the command by a rounding error would count as a move (and
+        execution noise would perturb it)."""
+        while self.waypoints and np.linalg.norm(self.waypoints[0] - self.command) < 1e-6:
             self.waypoints.pop(0)
-            if self.waypoints:
-                return False
+        if self.waypoints and self._move_toward(self.waypoints[0], self.config.move_speed):
+            self.waypoints.pop(0)
         return not self.waypoints
 
     def _approach_path(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
-        """Waypoints to the staging point behind the block, passing below it (toward -y)."""
+        """Waypoints to the staging point behind the block. One below the block is reached from below
+        (toward -y); one above it (the push back down) through a lane beside the block on the
+        staging point's side, clear of its corners."""
         c = self.config
         u = _unit(goal - block)
         stage = block - u * (BLOCK_HALF + PUSHER_RADIUS + c.standoff)
-        low_y = min(block[1] - c.clearance, pusher[1])
         self.push_line = (block.copy(), goal.copy())
-        return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
+        if stage[1] < block[1]:
+            low_y = min(block[1] - c.clearance, pusher[1])
+            return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
+        side = np.sign(stage[0] - block[0])
+        lane = block[0] + side * (np.sqrt(2) * BLOCK_HALF + PUSHER_RADIUS + c.standoff)
+        return [np.array([lane, block[1]]), np.array([lane, stage[1]]), stage]
 
     def _push(self, block: np.ndarray, yaw: float, goal: np.ndarray, pusher: np.ndarray) -> bool:
         """One step of closed-loop pushing along the line fixed at approach; True once at `goal`.

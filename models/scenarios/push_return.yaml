@@ -1,6 +1,9 @@
 # push-and-return: the block spawns at the left or right marker; push it to the center marker,
 # wait at the neutral location, then push it back to the marker it came from.
-# The scene is mirror-symmetric about the plane x = 0 (see lcdp.envs.mirror).
+# The scene is mirror-symmetric about the plane x = 0 (see lcdp.envs.mirror). The markers form a
+# right isosceles triangle (push_return_markers.sdf): every push runs at 45 degrees to the axes,
+# into the center up and inward, back down and outward, so a push carried on through the center
+# heads away from the other spawn marker.
 directives:
 - add_model: {name: table, file: package://lcdp/pushing/table.sdf}
 - add_weld: {parent: world, child: table::table_top}
@@ -42,6 +45,9 @@ cameras:
 
 task:
   name: push-return
+  # recorded in every dataset: 1 had the three markers on one line (y = 0.05, pushes along x),
+  # 2 is the triangle
+  scene_version: 2
   object_model: block
   robot_model: pusher
   marker_model: markers
@@ -52,6 +58,7 @@ task:
   neutral_tolerance: 0.01        # m: "at neutral" radius for the task monitor
   start_xy: [0.0, -0.17]         # the pusher starts at neutral in both modes
   spawn_position_noise: 0.008    # m, uniform per axis around the spawn marker
+  spawn_yaw_deg: 45.0           # the block sits square to the 45-degree pushes
   spawn_yaw_noise_deg: 5.0
   at_marker_fraction: 0.95       # of the object's footprint inside the marker
   time_limit: 50.0
