@@ -44,8 +44,9 @@ _STATE_SIGNS = np.array([-1.0, 1.0, -1.0, -1.0, 1.0], dtype=np.float32)  # objec
 _XY_SIGNS = np.array([-1.0, 1.0], dtype=np.float32)
 
 
-def mirror_state(state: np.ndarray, yaw0: float = 0.0) -> np.ndarray:
-    """(T x) 5 privileged states: object x, y, yaw, pusher x, y."""
+def mirror_state(state: np.ndarray, *, yaw0: float) -> np.ndarray:
+    """(T x) 5 privileged states: object x, y, yaw, pusher x, y; the yaw reflects about `yaw0`, the
+    block's nominal yaw on the spawn markers (rad)."""
     out = np.asarray(state, dtype=np.float32) * _STATE_SIGNS
     out[..., 2] += np.float32(2 * yaw0)
     return out
@@ -61,7 +62,7 @@ def mirror_proprio(proprio: np.ndarray) -> np.ndarray:
     return np.asarray(proprio, dtype=np.float32) * _XY_SIGNS
 
 
-def mirror_initial_condition(ic: PlanarInitialCondition, yaw0: float = 0.0) -> PlanarInitialCondition:
+def mirror_initial_condition(ic: PlanarInitialCondition, *, yaw0: float) -> PlanarInitialCondition:
     return PlanarInitialCondition(
         mode=MIRRORED_MODE[ic.mode],
         object_xy=(-ic.object_xy[0], ic.object_xy[1]),

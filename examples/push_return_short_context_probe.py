@@ -1,5 +1,8 @@
 """Why a short-context push-and-return policy fails: phase confusion or closed-loop imprecision?
 
+Written for push-and-return scene version 1 (the markers on one line, every push along x), whose
+numbers README keeps; it refuses demos of another scene version, where its +x test means nothing.
+
 The README's push-and-return quickstart section cites both numbers this script prints, for the
 quickstart run on noise-free demos (`lcdp quickstart --task push-return --execution-noise 0 --out
 runs/qs-pr-clean`):
@@ -77,7 +80,11 @@ def main() -> None:
     parser.add_argument("--trace-mode", default="left", choices=("left", "right"))
     args = parser.parse_args()
     policy = load_policy(args.ckpt, expect_task="push-return", expect_obs="state")
-    for key, fractions in phase_probe(policy, Dataset(args.data)).items():
+    dataset = Dataset(args.data)
+    if str(dataset.attrs.get("scene_version", "1")) != "1":
+        raise SystemExit(f"{args.data}: demos of push-and-return scene version {dataset.attrs['scene_version']}; "
+                         "this probe is for version 1 (the markers on one line)")
+    for key, fractions in phase_probe(policy, dataset).items():
         print(f"{key}: {len(fractions)} windows, fraction of chunks that push on: {np.mean(fractions):.3f}")
     if args.trace_seed is not None:
         trace(policy, args.trace_seed, args.trace_mode)

@@ -199,7 +199,7 @@ def _departure_windows(noise_std: float) -> tuple[np.ndarray, np.ndarray]:
     return left, right
 
 
-@pytest.mark.parametrize("noise_std", [0.0, pytest.param(0.008, marks=pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.parametrize("noise_std", [0.0, pytest.param(0.008, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "open (issue 26): with the quickstart's 8 mm of execution noise the block's yaw at the center has a "
     "5-degree spread, and these 50 demos per side differ in its mean by 0.45 pooled SD (left 0.798, right "
     "0.758 rad); over the 200 demos of README's side-cue table the difference is 0.24 SD (permutation "
@@ -208,7 +208,7 @@ def test_what_a_short_policy_sees_before_leaving_neutral_is_the_same_for_both_si
     """Nothing but memory tells the side. For 50 expert demos per side, the 8 frames (state and
     proprio) ending at the departure from neutral, the first side-dependent action: all that a T_o = 4
     or 8 policy sees when it must choose the marker. Also with the quickstart's execution noise (DART,
-    8 mm), which must not leave a trace of the side either.
+    8 mm), which should not leave a trace of the side either (open: see the expected failure).
 
     In those frames the pusher rests at the one neutral point and the block lies still at the center,
     so the windows come down to the block's pose, compared per side: the difference of the means has
@@ -246,7 +246,7 @@ def test_what_a_short_policy_sees_before_leaving_neutral_is_the_same_for_both_si
         assert rate(correct, n)["ci95"][0] <= 0.5, (frames, correct, n)
 
 
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "open (issue 26): the expert's steering leaves the block's yaw at the center tied to its cross-track "
     "error, and the two sides' pushes are mirror images, so yaw goes with y with opposite signs: "
     "corr(yaw, y) -0.33 left, +0.41 right in scene version 2 (-0.50, +0.58 in version 1; noise-free, "
@@ -281,7 +281,7 @@ def _push_into_center(env, seed: int, mode: str):
     return obs, info, expert, np.array(blocks, dtype=float)
 
 
-def test_a_push_carried_on_through_the_center_passes_the_other_marker(push_return):
+def test_a_push_carried_on_through_the_center_misses_the_other_marker(push_return):
     """The confound of scene version 1 (all markers on one line): a short-context policy that kept
     pushing at the end of the push into the center delivered the block onto the other spawn marker,
     and the end of the push in looked like the start of the push out. For expert demos with the
@@ -338,26 +338,20 @@ class _CoinExpert(PushReturnExpert):
 def test_a_side_blind_expert_returns_by_its_coin_and_always_through_neutral(push_return):
     """Closed loop, with the quickstart's execution noise: the expert whose return goal is a coin flip
     drawn apart from the origin completes every trial through neutral and puts the block on the
-    coin's marker, from either side, so the returned side is independent of the origin (Fisher's
-    exact p > 0.05; 4 trials per side, the coins balanced within each side). Nothing in the scene
-    steers the return toward or away from the origin, and no trial lands on a marker without
-    visiting neutral."""
-    from scipy.stats import fisher_exact
-
+    coin's marker, from either side (4 trials per side, the coins balanced within each side): nothing
+    in the scene steers the return toward or away from the origin, so a side-blind policy that pushes
+    well returns independently of it, and no trial lands on a marker without visiting neutral."""
     from lcdp.datagen.rollout import ExecutionNoise
 
     expert = _CoinExpert(push_return.scene)
     coins = np.random.default_rng(0).permutation(["left", "left", "right", "right"])
-    table = np.zeros((2, 2), dtype=int)
-    for i, mode in enumerate(("left", "right")):
+    for mode in ("left", "right"):
         for seed, coin in enumerate(coins if mode == "left" else coins[::-1], start=20):
             expert.coin = coin
             episode = run_episode(push_return, expert, seed=seed, mode=mode, noise=ExecutionNoise(0.008, 2))
             events = episode.outcome["events"]
             assert [e["event"] for e in events] == ["center", "neutral", "returned"], (seed, mode, events)
             assert events[-1]["detail"] == coin, (seed, mode, coin)
-            table[i, ("left", "right").index(coin)] += 1
-    assert fisher_exact(table).pvalue > 0.05
 
 
 def test_datasets_record_the_scene_version_and_refuse_demos_of_another(push_return, tmp_path):

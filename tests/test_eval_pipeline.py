@@ -157,8 +157,8 @@ def test_expert_through_the_evaluator_succeeds(tmp_path):
 
 
 def test_lockstep_trials_match_trials_run_one_at_a_time(run_dir):
-    """Batched evaluation changes speed, not results: each trial keeps its own noise and its own loop.
-    A batch of two differs from batch size one only by float rounding in the denoiser's matrix products
+    """Batched evaluation changes speed, and results only by float rounding: each trial keeps its own
+    noise and its own loop. A batch of two differs from batch size one only by float rounding in the denoiser's matrix products
     (actions ~1e-7 apart), which a pusher striking the block's corner can amplify to centimetres, so
     the trials are compared step by step until the pusher first comes within reach of the block; a
     trial that ran alone in its batch is identical."""

@@ -52,7 +52,7 @@ def test_the_push_return_expert_hides_the_side_and_a_planted_cue_is_found(demos,
     result, text = _probe(demos)
     assert result["demos"] == {"left": 6, "right": 6} and result["frames"] == 8
     assert result["classifier"]["at_chance"] and "at chance" in text
-    # a window longer than the memory gap (G = 20-22) reaches back to the pusher's way to neutral
+    # a window longer than the memory gap (G = 20-21) reaches back to the pusher's way to neutral
     assert not _probe(demos, "--frames", "30", "--folds", "3")[0]["classifier"]["at_chance"]
     # the same demos with the block 1 cm further along y on the left, in the frames before the action
     ds = Dataset(demos)

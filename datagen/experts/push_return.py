@@ -6,7 +6,7 @@ In scene version 2 the markers are the corners of a right isosceles triangle and
 45 degrees, so every push is one straight push on a face: into the center up and inward, back down
 and outward. A push continued through the center heads away from the other spawn marker, and
 pushing into the center (the pusher below the block) and out of it (the pusher above) move the block
-90 degrees apart.
+90 degrees apart (out to the other marker) or 180 (back to its own).
 
 Pushing is closed-loop at the policy rate: the pusher aims behind the block along the line to the
 goal, slides along the contacted face to cancel the block's yaw error, and advances at a bounded
@@ -97,14 +97,15 @@ class PushReturnExpert:
         return not self.waypoints
 
     def _approach_path(self, block: np.ndarray, goal: np.ndarray, pusher: np.ndarray) -> list[np.ndarray]:
-        """Waypoints to the staging point behind the block. One below the block is reached from below
-        (toward -y); one above it (the push back down) through a lane beside the block on the
-        staging point's side, clear of its corners."""
+        """Waypoints to the staging point behind the block. A push that runs down (scene version 2's
+        push back) is staged above the block, reached through a lane beside it on the staging point's
+        side, clear of its corners; any other (pushes up, or along x as in a scene with the markers on
+        one line) from below the block (toward -y)."""
         c = self.config
         u = _unit(goal - block)
         stage = block - u * (BLOCK_HALF + PUSHER_RADIUS + c.standoff)
         self.push_line = (block.copy(), goal.copy())
-        if stage[1] < block[1]:
+        if u[1] > -0.5:
             low_y = min(block[1] - c.clearance, pusher[1])
             return [np.array([pusher[0], low_y]), np.array([stage[0], low_y]), stage]
         side = np.sign(stage[0] - block[0])

@@ -2,12 +2,12 @@
 # observations, on a CPU. 48 scripted demos (24 per side, the paper's N); UNet + cross-attention
 # policies (tiny preset) at T_o = 4, which cannot see which marker the block came from when it must
 # act on it, and T_o = 32, the smallest of the paper's push-and-return contexts that spans the memory
-# gap (G = 21-22 frames). Both train at once (one core each), then 100 trials each (50 per side), 25
+# gap (G = 20-21 frames). Both train at once (one core each), then 100 trials each (50 per side), 25
 # trials at a time per worker with one batched denoiser call per tick. The demos are recorded with
 # execution noise (DART, 8 mm, `lcdp datagen --execution-noise`): the expert's pushes are executed
 # perturbed and recorded as commanded, so the demos show the corrections a policy needs when its own
 # pushes drift (README, "Push-and-return"; in scene version 2's diagonal pushes 4 mm left the short
-# policy completing 7 of 100 manipulations, 8 mm 44).
+# policy completing 7 of 100 manipulations, 8 mm 46).
 task: push-return
 out: runs/quickstart-push-return
 data: {n: [48], seed: 0, images: false, workers: 2, execution_noise: 0.008}

@@ -2,8 +2,8 @@
 # attention and DiT at a short and a long context, data N/2 and N.
 task: push-return
 out: runs/sweep-push-return-archs
-# scripted demos with 4 mm execution noise (DART), as the push-and-return quickstart (README)
-data: {n: [24, 48], seed: 0, images: true, workers: 8, execution_noise: 0.004}
+# scripted demos with 8 mm execution noise (DART), as the push-and-return quickstart (README)
+data: {n: [24, 48], seed: 0, images: true, workers: 8, execution_noise: 0.008}
 train:
   arch: [unet_film, unet_xattn, dit]
   obs: image

@@ -5,8 +5,8 @@
 # so each DiT setting is its own training run. Data N/2 and N, T_o = 4 and 80, 200k steps, 200 trials.
 task: push-return
 out: runs/sweep-push-return-dit-sampling
-# scripted demos with 4 mm execution noise (DART), as the push-and-return quickstart (README)
-data: {n: [24, 48], seed: 0, images: true, workers: 8, execution_noise: 0.004}
+# scripted demos with 8 mm execution noise (DART), as the push-and-return quickstart (README)
+data: {n: [24, 48], seed: 0, images: true, workers: 8, execution_noise: 0.008}
 train:
   arch: [dit]
   obs: image

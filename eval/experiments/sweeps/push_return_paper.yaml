@@ -3,8 +3,8 @@
 # Meant for a GPU cluster: `lcdp sweep eval/experiments/sweeps/push_return_paper.yaml --print-commands`.
 task: push-return
 out: runs/sweep-push-return-paper
-# scripted demos with 4 mm execution noise (DART), as the push-and-return quickstart (README)
-data: {n: [24, 48, 96], seed: 0, images: true, workers: 8, execution_noise: 0.004}
+# scripted demos with 8 mm execution noise (DART), as the push-and-return quickstart (README)
+data: {n: [24, 48, 96], seed: 0, images: true, workers: 8, execution_noise: 0.008}
 train:
   arch: [unet_xattn]
   obs: image

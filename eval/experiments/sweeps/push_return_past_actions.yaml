@@ -4,8 +4,8 @@
 # N/2 and N, 200k steps, 200 trials per cell; for a GPU cluster.
 task: push-return
 out: runs/sweep-push-return-past-actions
-# scripted demos with 4 mm execution noise (DART), as the push-and-return quickstart (README)
-data: {n: [24, 48], seed: 0, images: true, workers: 8, execution_noise: 0.004}
+# scripted demos with 8 mm execution noise (DART), as the push-and-return quickstart (README)
+data: {n: [24, 48], seed: 0, images: true, workers: 8, execution_noise: 0.008}
 train:
   arch: [unet_xattn]
   obs: image

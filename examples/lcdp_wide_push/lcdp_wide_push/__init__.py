@@ -1,4 +1,5 @@
-"""push-and-return with the spawn markers moved 5 cm further out (0.25 m from the center, not 0.20).
+"""push-and-return with its three markers on one line (y = 0.05, the layout of lcdp's scene version 1)
+and the spawn markers 0.25 m from the center.
 
 Everything but the scenario is lcdp's push-return task: the same scene class, expert, monitor and
 mirror. The scenario (push_return_wide.yaml, beside this file) is lcdp's push-and-return scenario
@@ -16,5 +17,5 @@ PUSH_RETURN_WIDE = dataclasses.replace(
     lcdp.envs.TASKS["push-return"],
     name="push-return-wide",
     scenario=str(Path(__file__).with_name("push_return_wide.yaml")),
-    description="push-and-return with the spawn markers 0.25 m from the center (lcdp's: 0.20 m)",
+    description="push-and-return with the markers on one line, the spawn markers 0.25 m from the center",
 )

@@ -1,5 +1,5 @@
-# push-return-wide: lcdp's push-and-return scenario with the spawn markers 0.25 m from the center
-# (wide_markers.sdf, found through the package.xml beside this file). The block spawns at the left
+# push-return-wide: lcdp's push-and-return scenario with the markers on one line and the spawn markers
+# 0.25 m from the center (wide_markers.sdf, found through the package.xml beside this file). The block spawns at the left
 # or right marker; push it to the center marker, wait at the neutral location, then push it back to
 # the marker it came from.
 # The scene is mirror-symmetric about the plane x = 0 (see lcdp.envs.mirror).
