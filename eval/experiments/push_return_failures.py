@@ -78,9 +78,10 @@ def analyse(eval_dir: str | Path) -> dict:
 
     import lcdp.envs
     from lcdp.eval import steps
+    from lcdp.eval.records import read_records, trial_files
 
     eval_dir = Path(eval_dir)
-    records = [json.loads(line) for line in (eval_dir / "trials.jsonl").read_text().splitlines() if line.strip()]
+    records = [r for f in trial_files(eval_dir) for r in read_records(f)]
     if not records:
         raise ValueError(f"{eval_dir}: no trial records")
     if not (eval_dir / steps.STEPS).is_dir():
