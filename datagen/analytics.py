@@ -92,11 +92,16 @@ def first_contact_offset(scene, frames: dict, margin: float = 0.002) -> dict | N
 
 def side_gap_frames(scene, frames: dict, closed: float = 0.02, move: float = 5e-4) -> tuple[int, int] | None:
     """(t_shown, t_dep) for grasp-and-return: the last observation that shows the side (the last frame
-    before the final rest at neutral in which the brick moved sideways, i.e. the end of the carry to
-    the center) and the first action after the rest that carries the brick sideways (commanded
-    opening below `closed` and the commanded y moving by more than `move` from the previous action):
-    the carry back to a mat, the first action that depends on the side. None if the demo has no such
-    pair.
+    before the final rest at neutral in which the brick moved by more than `move`, i.e. the end of the
+    carry to the center) and the first action after the rest that moves the closed gripper at all
+    (commanded opening below `closed`, commanded position changed by more than a micrometre): the
+    start of the carry back, the first action that depends on the side (its lift already does: the
+    carry's duration, and so the lift's speed, depends on the mat it goes to). None if the demo has
+    no such pair.
+
+    An earlier version took the first commanded sideways step above `move` (0.5 mm), one or two
+    frames into the carry: the frames before it then showed the lift and the first tenths of a
+    millimetre toward the mat, which `lcdp dataset side-cue` read as a cue (K = 24: 0.67-0.70).
 
     Everything in between is side-independent by construction (lowering at the center, release,
     retreat, the move to neutral, the rest, the re-grasp at the center), so this gap is much longer
@@ -110,8 +115,9 @@ def side_gap_frames(scene, frames: dict, closed: float = 0.02, move: float = 5e-
     slid = np.linalg.norm(np.diff(brick_xy, axis=0), axis=1) > move  # slid[i]: the brick moved from i to i + 1
     shown = np.flatnonzero(slid[:start]) + 1
     t = np.arange(len(command))
-    sideways = (t > end + 1) & (command[:, 12] < closed) & (np.abs(command[:, 1] - np.roll(command[:, 1], 1)) > move)
-    side = np.flatnonzero(sideways)
+    step = np.abs(np.diff(command[:, :3], axis=0, prepend=command[:1, :3])).max(axis=1)
+    carrying = (t > end + 1) & (command[:, 12] < closed) & (step > 1e-6)
+    side = np.flatnonzero(carrying)
     if len(shown) == 0 or len(side) == 0:
         return None
     return int(shown[-1]), int(side[0])

@@ -105,7 +105,7 @@ class EndEffectorController(LeafSystem):
     """
 
     def __init__(self, ik: ArmDiffIk, width_range: tuple[float, float], workspace: dict,
-                 projection_tolerance: float = 1e-3):
+                 projection_tolerance: float = 1e-3, tick_offset: float = 0.0):
         super().__init__()
         self.ik = ik
         self.projection_tolerance = projection_tolerance
@@ -118,7 +118,7 @@ class EndEffectorController(LeafSystem):
         self.DeclareVectorInputPort("action", ACTION_DIM)
         default = np.concatenate([ik.q_neutral, ik.q_neutral, [0.1, 0.1, 0.0, 0.0]])
         self._xd = self.DeclareDiscreteState(BasicVector(default))
-        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, tick_offset, self._update)
         deps = {self.time_ticket(), self.xd_ticket()}
         self.DeclareVectorOutputPort("arm_desired_state", 14, self._calc_arm, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("wsg_desired_state", 4, self._calc_wsg, prerequisites_of_calc=deps)

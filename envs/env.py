@@ -39,6 +39,8 @@ class Env:
         self.plant = scene.plant
         self.simulator = Simulator(self.diagram)
         self.context = self.simulator.get_mutable_context()
+        # the policy ticks this long after each multiple of the period (envs.scene.tick_offset)
+        self.tick_offset = float(getattr(scene, "tick_offset", 0.0))
         self._action_port = self.diagram.GetInputPort("action")
         self._ports = {name: self.diagram.GetOutputPort(name) for name in ("proprio", "state")}
         if scene.cameras:
@@ -51,7 +53,9 @@ class Env:
 
     @property
     def time(self) -> float:
-        return self.context.get_time()
+        """The current tick's time, a whole number of control periods (the simulator's clock is
+        `tick_offset` ahead of it)."""
+        return self._step * self.scene.control_period
 
     def reset(self, seed: int | None = None, mode: str | None = None, initial_condition=None):
         """Start an episode from `initial_condition`, or one sampled from `seed` (and `mode`)."""
@@ -86,7 +90,7 @@ class Env:
         self._clipped += int(was_clipped)
         self._action_port.FixValue(self.context, command)
         self._step += 1
-        self.simulator.AdvanceTo(self._step * self.scene.control_period)
+        self.simulator.AdvanceTo(self._step * self.scene.control_period + self.tick_offset)
         obs = self.observe()
         self.scene.update_monitor(self.monitor, self.time, obs)
         return obs, self._info()

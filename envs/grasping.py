@@ -60,12 +60,11 @@ from lcdp.envs.arm_control import ACTION_DIM, ArmDiffIk, EndEffectorController
 from lcdp.envs.geometry import box_corners, brick_pose_from_state, extent_along, pose_to_vector, vector_to_pose
 from lcdp.envs.monitor import MemoryTaskMonitor
 from lcdp.envs.scene import (Scenario, box_footprints, export_observations_and_build, load_scenario, model_body,
-                             start_diagram)
+                             start_diagram, tick_offset)
 from lcdp.envs.spec import TaskSpec
 
 PROPRIO_DIM = 13
 STATE_DIM = 17
-SCENE_VERSION = "1"
 
 
 class GraspObservation(LeafSystem):
@@ -126,7 +125,7 @@ def _task_spec(task: dict, name: str | None) -> TaskSpec:
         fps=float(task["control_rate"]),
         time_limit=float(task["time_limit"]),
         dims={"proprio": PROPRIO_DIM, "action": ACTION_DIM, "state": STATE_DIM},
-        scene_version=SCENE_VERSION,
+        scene_version=str(task.get("scene_version", 1)),
         layout={
             "proprio": ["ee_x", "ee_y", "ee_z", *[f"ee_R{i}{j}" for i in range(3) for j in range(3)], "gripper_width"],
             "action": ["target_x", "target_y", "target_z",
@@ -189,6 +188,7 @@ class GraspScene:
         self.right_joint = plant.GetJointByName("right_finger_sliding_joint", wsg)
         _set_pd_gains(plant, arm, task["arm_pd_gains"], wsg, task["finger_pd_gains"])
         self.ik = ArmDiffIk(task, self.control_period)
+        self.tick_offset = tick_offset(plant, task)
         self.controller = self._add_controller(builder, task)
         _add_gravity_compensation(builder, plant, (arm, wsg))
         observation = self._add_observation(builder)
@@ -207,7 +207,8 @@ class GraspScene:
         plant = self.plant
         controller = builder.AddNamedSystem(
             "ee_controller", EndEffectorController(self.ik, self.width_range, task["workspace"],
-                                                  float(task["rotation_projection_tolerance"])))
+                                                  float(task["rotation_projection_tolerance"]),
+                                                  tick_offset=self.tick_offset))
         builder.Connect(controller.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(self.arm))
         builder.Connect(controller.GetOutputPort("wsg_desired_state"), plant.get_desired_state_input_port(self.wsg))
         builder.ExportInput(controller.get_input_port(0), "action")

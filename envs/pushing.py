@@ -26,7 +26,7 @@ from pydrake.systems.primitives import ConstantVectorSource, Multiplexer, Satura
 
 from lcdp.envs.monitor import CoverageMonitor, MemoryTaskMonitor, place, overlap_fraction, yaw_of
 from lcdp.envs.scene import (Scenario, box_footprints, export_observations_and_build, load_scenario, model_body,
-                             start_diagram)
+                             start_diagram, tick_offset)
 from lcdp.envs.spec import TaskSpec
 
 
@@ -123,6 +123,7 @@ class PushScene:
 
         builder, plant, scene_graph = start_diagram(scenario, packages)
         self.plant, self.scene_graph = plant, scene_graph
+        self.tick_offset = tick_offset(plant, task)
         robot = plant.GetModelInstanceByName(task["robot_model"])
         self.object_body = model_body(plant, task["object_model"])
         self.pusher_body = plant.GetBodyByName("pusher", robot)

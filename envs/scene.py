@@ -93,6 +93,18 @@ def start_diagram(scenario: Scenario, packages: list[str] = ()) -> tuple[Diagram
     return builder, plant, scene_graph
 
 
+def tick_offset(plant: MultibodyPlant, task: dict) -> float:
+    """Seconds after each multiple of the control period at which a scene's policy ticks (observes, and
+    its controller takes the new action): `task.tick_offset_plant_steps` plant steps, default 0.
+
+    At an offset of 0 a tick falls on a plant step in exact arithmetic but not always in floating
+    point (73 * 0.1 != 1460 * 0.005): at some ticks the plant steps once more before the observation,
+    or once before the controller's update, than at others, a 5 ms jump of what is observed or
+    commanded that depends on the tick's absolute time. Half a plant step keeps every tick away from
+    every plant step, so what happens at a tick does not depend on when in the episode it comes."""
+    return plant.time_step() * float(task.get("tick_offset_plant_steps", 0.0))
+
+
 def model_body(plant: MultibodyPlant, model: str):
     """The body named like its model instance (a scenario's object models: `brick`, `block`, ...)."""
     return plant.GetBodyByName(model, plant.GetModelInstanceByName(model))

@@ -14,7 +14,8 @@ from pydrake.systems.framework import LeafSystem
 
 
 class ExpertPolicySystem(LeafSystem):
-    def __init__(self, make_expert, *, state_dim: int, proprio_dim: int, action_dim: int, period: float):
+    def __init__(self, make_expert, *, state_dim: int, proprio_dim: int, action_dim: int, period: float,
+                 tick_offset: float = 0.0):
         """`make_expert()` returns a fresh expert (`reset(ic, rng)`, `act(obs)`) for each trial."""
         super().__init__()
         self._make_expert = make_expert
@@ -22,7 +23,7 @@ class ExpertPolicySystem(LeafSystem):
         self._state = self.DeclareVectorInputPort("state", state_dim)
         self._proprio = self.DeclareVectorInputPort("proprio", proprio_dim)
         self._action_index = self.DeclareDiscreteState(action_dim)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, tick_offset, self._update)
         # A state output port is computed without calling back into Python at every plant step.
         self.DeclareStateOutputPort("action", self._action_index)
 

@@ -96,7 +96,7 @@ class ExternalPolicySystem(LeafSystem):
     """An external policy at the policy rate: inputs `proprio`, `state` (and the cameras' images when
     its observation type shows pixels), output `action` (held in discrete state, as the expert's)."""
 
-    def __init__(self, client, *, spec, period: float):
+    def __init__(self, client, *, spec, period: float, tick_offset: float = 0.0):
         super().__init__()
         self.client = client
         self.obs_type = client.obs_type
@@ -109,7 +109,7 @@ class ExternalPolicySystem(LeafSystem):
                 key = f"{camera}_image"
                 self._images[key] = self.DeclareAbstractInputPort(key, AbstractValue.Make(ImageRgba8U()))
         self._action = self.DeclareDiscreteState(self.action_dim)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, tick_offset, self._update)
         self.DeclareStateOutputPort("action", self._action)
         self._queue: list[np.ndarray] = []
         self._step = 0

@@ -14,6 +14,11 @@ from functools import lru_cache
 from lcdp.eval.config import EXTERNAL_KINDS, PolicySpec
 
 
+def scene_tick_offset(scene) -> float:
+    """When in each period the scene's policy ticks (envs.scene.tick_offset); 0 for a scene without one."""
+    return float(getattr(scene, "tick_offset", 0.0))
+
+
 def make_policy_factory(spec: PolicySpec, task: str):
     if spec.kind == "expert":
         from lcdp.envs import get_task
@@ -25,7 +30,7 @@ def make_policy_factory(spec: PolicySpec, task: str):
             dims = scene.spec.dims
             return ExpertPolicySystem(lambda: task_def.make_expert(scene), state_dim=dims["state"],
                                       proprio_dim=dims["proprio"], action_dim=dims["action"],
-                                      period=scene.control_period)
+                                      period=scene.control_period, tick_offset=scene_tick_offset(scene))
 
         return expert_factory
 
@@ -33,7 +38,8 @@ def make_policy_factory(spec: PolicySpec, task: str):
         from lcdp.eval.external import ExternalPolicySystem, make_client
 
         def external_factory(scene):
-            return ExternalPolicySystem(make_client(spec, scene.spec), spec=scene.spec, period=scene.control_period)
+            return ExternalPolicySystem(make_client(spec, scene.spec), spec=scene.spec, period=scene.control_period,
+                                        tick_offset=scene_tick_offset(scene))
 
         return external_factory
 
@@ -44,7 +50,8 @@ def make_policy_factory(spec: PolicySpec, task: str):
 
     def checkpoint_factory(scene):
         policy.check_fits(scene.spec.schema(), f"task {task}'s scene")
-        return DiffusionPolicySystem(policy, period=scene.control_period, context=spec.context,
+        return DiffusionPolicySystem(policy, period=scene.control_period, tick_offset=scene_tick_offset(scene),
+                                     context=spec.context,
                                      n_action_steps=spec.n_action_steps, verify=spec.verify)
 
     return checkpoint_factory

@@ -75,9 +75,16 @@ class ClosedLoop:
         self.diagram = builder.Build()
         self.simulator = Simulator(self.diagram)
         self.context = self.simulator.get_mutable_context()
+        # the policy ticks this long after each multiple of the period (envs.scene.tick_offset)
+        self.tick_offset = float(getattr(self.scene, "tick_offset", 0.0))
+        self._tick = 0
         self._scene_system = scene
         self._names = ["proprio", "state"]
         self.images = [f"{c}_image" for c in self.scene.spec.cameras] if cameras else []
+
+    def _time(self) -> float:
+        """The current tick's time, a whole number of policy periods."""
+        return self._tick * self.scene.control_period
 
     def _scene_output(self, name: str):
         scene_context = self._scene_system.GetMyContextFromRoot(self.context)
@@ -117,7 +124,7 @@ class ClosedLoop:
             tb = traceback.format_exc(limit=3)
         # invalid_action or simulator_error abort the trial (a failure); the loop's own limit is a
         # whole number of policy periods
-        outcome = episode_outcome(monitor, self.context.get_time(), limit * scene.control_period, aborted=reason)
+        outcome = episode_outcome(monitor, self._time(), limit * scene.control_period, aborted=reason)
         record = self._record(trial, ic, outcome, started)
         if error:
             record["error"] = error
@@ -134,6 +141,7 @@ class ClosedLoop:
         """Reset the whole context to the trial's initial condition and the policy to the trial; the
         policy's context."""
         self.context.SetTime(0.0)
+        self._tick = 0
         self.diagram.SetDefaultContext(self.context)
         self.scene.set_initial_condition(self.context, ic)
         policy_context = self.policy.GetMyMutableContextFromRoot(self.context)
@@ -150,13 +158,14 @@ class ClosedLoop:
         scene = self.scene
         for steps in range(limit):
             obs = self._observe(monitor)
-            trace.add(self.context.get_time(), obs, self._names)
+            trace.add(self._time(), obs, self._names)
             if record_frames:
                 trace.frames.append(np.concatenate([rgb(self._scene_output(n)) for n in self.images], axis=1))
             if monitor.done:
                 return None
             yield
-            self.simulator.AdvanceTo((steps + 1) * scene.control_period)
+            self.simulator.AdvanceTo((steps + 1) * scene.control_period + self.tick_offset)
+            self._tick = steps + 1
             trace.lowdim["action"].append(np.array(self.policy.GetOutputPort("action").Eval(policy_context)))
             if self.policy.invalid_actions(policy_context):
                 return "invalid_action"
@@ -165,7 +174,7 @@ class ClosedLoop:
 
     def _observe(self, monitor) -> dict:
         obs = {name: np.asarray(self._scene_output(name)) for name in self._names}
-        self.scene.update_monitor(monitor, self.context.get_time(), obs)
+        self.scene.update_monitor(monitor, self._time(), obs)
         return obs
 
     def _record(self, trial: Trial, ic, outcome, started: float) -> dict:
@@ -178,7 +187,7 @@ class ClosedLoop:
             "seed": trial.seed,
             "mode": trial.mode,
             **outcome.to_record(),
-            "sim_time": round(self.context.get_time(), 3),
+            "sim_time": round(self._time(), 3),
             "wall_time": round(time.time() - started, 3),
             "initial_condition": ic.to_dict(),
             "final_state": final_state,
@@ -198,7 +207,7 @@ class ClosedLoop:
     def _step_log(self, times: list[float], lowdim: dict[str, list]) -> dict:
         """t, state and proprio at every policy tick and at the end (its last state row is the record's
         final state), the action executed from each tick to the next, and the columns' names."""
-        t = self.context.get_time()
+        t = self._time()
         rows = {name: list(lowdim[name]) for name in self._names}
         if not times or times[-1] != t:
             try:

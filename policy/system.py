@@ -78,11 +78,13 @@ class DiffusionPolicySystem(LeafSystem):
     on_frame        optional callable(frame: dict[str, np.ndarray]) -> None, called with every frame
                     read from the input ports (images H x W x 3 uint8, vectors float32), once per tick,
                     as it is read. The attribute `on_frame` may also be set afterwards.
+    tick_offset     seconds after each multiple of `period` at which it ticks: the scene's
+                    (envs.scene.tick_offset), so that it observes what the scene's demos recorded
     """
 
     def __init__(self, policy, *, period: float = 0.1, context: int | None = None,
                  n_action_steps: int | None = None, verify: int = 0, num_inference_steps: int | None = None,
-                 on_frame: Callable[[dict], None] | None = None):
+                 on_frame: Callable[[dict], None] | None = None, tick_offset: float = 0.0):
         super().__init__()
         cfg = policy.cfg
         self.policy = policy.eval()
@@ -126,7 +128,7 @@ class DiffusionPolicySystem(LeafSystem):
         self._executed = self.DeclareDiscreteState(MAX_CONTEXT * a)
         self._action = self.DeclareDiscreteState(a)
         self._trial = self.DeclareDiscreteState(3)  # noise seed, replans so far, invalid actions
-        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, tick_offset, self._update)
         self.DeclareStateOutputPort("action", self._action)
 
     # ---- per trial ------------------------------------------------------------------------------

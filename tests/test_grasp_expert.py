@@ -163,3 +163,79 @@ def test_neutral_posture_and_images_are_the_same_for_both_modes():
     off = cam.observe()
     for name in ("overhead_image", "wrist_image"):
         assert changed(off[name], images["left"][name]) > 200, name
+
+
+def test_a_side_blind_expert_returns_independently_of_the_origin():
+    """Closed loop: the expert with its memory of the side replaced by a coin (`CoinFlipGraspExpert`),
+    8 seeds in both modes (the coin is drawn from the seed, so both origins of a seed get the same
+    coin), completes every manipulation and returns the brick where the coin says, whichever mat it
+    came from: Fisher's exact p over the origin x returned table is 1 when each seed's two trials
+    return to the same mat. The same machinery on the expert itself (4 seeds in both modes, every
+    brick back on its own mat) gives p = 0.029: the test sees a returned side that follows the origin."""
+    from lcdp.datagen.experts.grasp_return import closed_loop_records
+    from lcdp.eval.metrics import returned_side, side_independence
+
+    ctx = mp.get_context("spawn")
+    coin_jobs = [(s, m) for s in range(8) for m in ("left", "right")]
+    memory_jobs = [(s, m) for s in range(100, 104) for m in ("left", "right")]
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        coin = [r for part in pool.map(closed_loop_records, [coin_jobs[0::2], coin_jobs[1::2]], [True, True])
+                for r in part]
+        memory = [r for part in pool.map(closed_loop_records, [memory_jobs[0::2], memory_jobs[1::2]], [False, False])
+                  for r in part]
+    assert all(r["manipulation_completion"] for r in coin + memory)
+    blind = side_independence(coin, ("left", "right"))
+    assert blind["n"] == 16 and blind["fisher_p"] > 0.05, blind
+    # jobs[0::2] are the left trials, jobs[1::2] the right ones, seed by seed
+    left, right = coin[:8], coin[8:]
+    assert [returned_side(r) for r in left] == [returned_side(r) for r in right]
+    assert 0 < sum(returned_side(r) == "left" for r in left) < 8  # the coin did land both ways
+    remembered = side_independence(memory, ("left", "right"))
+    assert remembered["table"] == [[4, 0], [0, 4]] and remembered["fisher_p"] < 0.05, remembered
+
+
+# Columns of `windows_before_carry_back` (state 17, then proprio 13) and the largest mean left - right
+# difference of one seed's two demos each may show: 25 um for positions, 0.1 mrad for tilts.
+_WINDOW_LIMITS = {"brick x": (0, 25e-6), "brick y": (1, 25e-6), "brick z": (2, 25e-6),
+                  "brick tilt R20": (5, 1e-4), "brick tilt R21": (8, 1e-4), "gripper width": (16, 25e-6),
+                  "gripper x": (17, 25e-6), "gripper y": (18, 25e-6), "gripper z": (19, 25e-6),
+                  "gripper tilt R02": (22, 1e-4), "gripper tilt R12": (25, 1e-4),
+                  "gripper tilt R20": (26, 1e-4), "gripper tilt R21": (27, 1e-4)}
+
+
+def _side_effects(left, right):
+    """What differs beyond `_WINDOW_LIMITS` between the modes of the same seeds (n x K x 30 each)."""
+    d = (left.astype(float) - right.astype(float)).mean(axis=0)
+    return [f"{name}: {np.abs(d[:, col]).max():.2e} (frame {int(np.argmax(np.abs(d[:, col]))) - d.shape[0] + 1})"
+            for name, (col, limit) in _WINDOW_LIMITS.items() if np.abs(d[:, col]).max() > limit]
+
+
+def test_the_window_before_the_carry_back_is_the_same_for_both_sides():
+    """What a T_o = 8 policy sees when it must choose the mat (the 8 frames ending at the first step of
+    the carry back), for 12 seeds each run in both modes. A seed fixes the center target and the
+    grasps, so its two demos differ only by where the brick came from: the mean over seeds of their
+    difference is the side's effect alone, free of the +-2 cm, +-45 degree spread of the center pose
+    that hides small effects from a comparison of independent demos.
+
+    Power: the two demos of a seed land within about 12 um of each other (standard deviation over
+    seeds), so 12 seeds know the mean to about 3.5 um, and a side offset of 25 um (about 7 standard
+    errors) fails the test; the expert before the hover and re-measure at the center landed 100 um
+    apart along the carry's travel. The limits are physical (25 um, 0.1 mrad), not statistical:
+    a single seed whose grasp jumps (a discrete choice flipped by micrometres) moves a mean of 12
+    by a twelfth of the jump, and fails it too. So does a tick that falls on a plant step (scene
+    version 1, `tick_offset_plant_steps` 0): the two modes of a seed reach the descent onto the brick
+    at different times, floating point lets the plant step once more before some of their ticks than
+    others, and the gripper's measured height jumps by up to 2.4 mm between them (gripper z at frames
+    -12 to -5: mean differences of 0.02-0.5 mm)."""
+    from lcdp.datagen.experts.grasp_return import windows_before_carry_back
+
+    ctx = mp.get_context("spawn")
+    jobs = [(s, m) for s in range(12) for m in ("left", "right")]
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        left, right = pool.map(windows_before_carry_back, [jobs[0::2], jobs[1::2]], [8, 8])
+    assert left.shape == right.shape == (12, 8, 30)
+    assert not _side_effects(left, right), _side_effects(left, right)
+    # the left demos' brick and gripper 0.1 mm further along -y (the old expert's offset) fail it
+    shifted = left.copy()
+    shifted[:, :, [1, 18]] -= 1e-4
+    assert {e.split(":")[0] for e in _side_effects(shifted, right)} >= {"brick y", "gripper y"}

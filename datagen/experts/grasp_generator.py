@@ -144,7 +144,20 @@ class GraspGenerator:
         return out
 
     def _min_depth(self, X_WB, axis, theta, lateral) -> float:
-        """The shallowest-offset depth (closest to 0) that keeps the preferred clearance."""
+        """The shallowest-offset depth (closest to 0) that keeps the preferred clearance. Solved, not
+        searched on a grid, where the clearance grows linearly with depth (flat support under the
+        fingers): a grid step would make the grasp jump by the step for a micrometre's change of the
+        box's pose (and so carry such changes, e.g. how the brick landed, into the grasp)."""
+        width = self.size[axis]
+        at_zero = self._clearance(self._frame(X_WB, axis, theta, lateral, 0.0), width, X_WB)
+        if at_zero >= self.preferred_clearance:
+            return 0.0
+        rise = -float(self._frame(X_WB, axis, theta, lateral, 0.0).rotation().col(2)[2])  # clearance per metre of depth
+        if rise > 1e-3:
+            depth = (self.preferred_clearance - at_zero) / rise
+            if depth <= 0.03 and self._clearance(self._frame(X_WB, axis, theta, lateral, depth), width,
+                                                 X_WB) >= self.preferred_clearance - 1e-9:
+                return float(depth)
         for depth in np.arange(0.0, 0.03, 0.0005):
             if self._clearance(self._frame(X_WB, axis, theta, lateral, depth), self.size[axis], X_WB) >= self.preferred_clearance:
                 return float(depth)

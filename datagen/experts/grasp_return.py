@@ -1,8 +1,8 @@
 """Scripted grasp-and-return expert: keyframes on the privileged state, smooth end-effector moves.
 
-pick (approach, descend, close, squeeze, lift) -> carry down to the center -> release -> neutral ->
-wait -> descend onto the brick at the center -> close, squeeze -> lift-and-carry back over its mat
--> lower -> release.
+pick (approach, descend, close, squeeze, lift) -> carry down to just above the center -> lower
+straight down -> release -> neutral -> wait -> descend onto the brick at the center -> close, squeeze
+-> lift-and-carry back over its mat -> lower -> release.
 
 Each move is one segment between two keyframes (end-effector pose and gripper opening) with a
 minimum-jerk time scaling (position interpolated linearly, rotation by slerp), so velocity and
@@ -14,9 +14,18 @@ and travels sideways a moment later, so each of those is one segment instead of 
 segment is planned when the previous one ends, from the state observed then; segment durations
 follow from average speeds, the window they run in and a minimum (the min-jerk peak is 1.875x the
 average, which the speeds keep under the arm's joint-velocity limits). Grasps come from the
-heuristic grasp generator (`datagen/experts/grasp_generator.py`). The place at the center is
-planned from the brick-in-hand pose measured after the lift, so the brick lands where it was meant
-to; the place back on the mat from the pose measured at the end of the carry.
+heuristic grasp generator (`datagen/experts/grasp_generator.py`). Both places are planned from the
+brick-in-hand pose measured at the end of the carry before them, so the brick lands where it was
+meant to.
+
+Nothing the carry to the center did may survive the release: the carry arrives from +y or -y, and
+whatever it leaves behind points the way it came. Planned from the pose measured after the lift (the
+brick shifts in hand during the carry) and ending in a sideways deceleration, the brick landed about
+0.1 mm further along its travel (left minus right, same seeds: -0.10 mm in y, 0.1 mrad in yaw), and
+everything after the release follows the brick's pose, so that offset carried the side to the
+re-grasp. So the carry ends 1 cm above the center with its last fifth straight down, and the lowering
+and release are planned from the brick in hand measured there: the same seed in both modes now lands
+within a few micrometres (README, "Grasp-and-return").
 
 Nothing but memory tells the side: the brick's target pose at the center (offset and yaw) is drawn
 from the controller's random generator independently of the mode, the neutral target is the
@@ -24,9 +33,10 @@ end-effector pose of q_neutral (the scene's controller reaches q_neutral itself 
 there), and the expert waits there a fixed number of frames after the arm has arrived.
 
 Timing of the side gap (README, "Grasp-and-return"): the last frame that shows the side is the end of
-the carry to the center; the first side-dependent action is the start of the carry back. Between
-them: release, the move to neutral (close above the center), the rest there, the descent onto the
-brick, close and squeeze: about 3.5 s at 10 Hz.
+the carry to the center's sideways part; the first side-dependent action is the start of the carry
+back. Between them: the straight-down end of the carry, the lowering, release, the move to neutral
+(close above the center), the rest there, the descent onto the brick, close and squeeze: about 4 s
+at 10 Hz.
 """
 
 from __future__ import annotations
@@ -59,7 +69,7 @@ class GraspExpertConfig:
     carry_height: float = 0.06  # m, brick bottom above the mat at the end of the carry back
     lower_time: float = 0.6
     drop_height: float = 0.0015  # m, the brick's bottom above the surface when let go
-    release_time: float = 0.5  # (the arm settles from the carry before the fingers let go: no side bias)
+    release_time: float = 0.3  # (the brick has been lowered straight down onto the surface: the arm is still)
     retreat_height: float = 0.08
     retreat_time: float = 0.6
     open_margin: float = 0.02  # per side, opening beyond the brick before closing
@@ -74,6 +84,9 @@ class GraspExpertConfig:
     to_neutral: tuple = ((0.25, 1.0), (0.0, 0.85), (0.0, 1.0))  # rise first, sideways once clear of the brick
     onto_brick: tuple = ((0.0, 0.7), (0.1, 1.0), (0.0, 0.85))  # align first, come down last
     lift_and_carry: tuple = ((0.05, 1.0), (0.0, 0.4), (0.05, 1.0))  # lift first, sideways a moment later
+    onto_center: tuple = ((0.0, 0.8), FULL, (0.0, 0.8))  # the carry to the center: sideways first, the last fifth straight down
+    hover_height: float = 0.01  # m above the release pose at the end of the carry to the center
+    lower_a_time: float = 0.3
 
 
 def _min_jerk(s: float) -> float:
@@ -166,7 +179,7 @@ class GraspReturnExpert:
         self.grasp_seeds = [int(s) for s in rng.integers(0, 2**31 - 1, size=2)]
         self.return_target = (ic.brick_xy[0], ic.brick_xy[1], float(ic.brick_yaw))
         self.command = (self.scene.ik.fk(np.asarray(ic.q_arm, dtype=float)), float(ic.gripper_width))
-        self.plan = ["pick_a", "place_a", "neutral", "wait", "pick_b", "carry_b", "place_b", "hold"]
+        self.plan = ["pick_a", "carry_a", "place_a", "neutral", "wait", "pick_b", "carry_b", "place_b", "hold"]
         self.queue: list = []
         self.segment: Segment | None = None
         self.wait_left = None
@@ -243,11 +256,17 @@ class GraspReturnExpert:
             self._plan_pick(obs, "a", self.grasp_seeds[0], from_above=False)
             X_grasp = self.grasp.X_WG
             self._move("lift_a", _up(X_grasp, c.lift_height), c.closed_width, duration=c.lift_time)
-        elif stage == "place_a":
-            # Straight from above the mat down to the center: the brick clears the mat's inner edge
-            # with centimetres to spare, and its last sideways motion is the end of this segment.
+        elif stage == "carry_a":
+            # Straight from above the mat down to just above the center: the brick clears the mat's
+            # inner edge with centimetres to spare, and its last sideways motion is this segment's.
             X_place = self._place_pose(obs, self.center_target, self.scene.table_z)
-            self._move("carry_a", X_place, c.closed_width, speed=c.carry_speed)
+            self._move("carry_a", _up(X_place, c.hover_height), c.closed_width, speed=c.carry_speed,
+                       windows=c.onto_center)
+        elif stage == "place_a":
+            # Planned from the brick-in-hand pose measured at the end of the carry, so what the carry
+            # did to the brick in hand (which depends on the direction it came from) does not land.
+            X_place = self._place_pose(obs, self.center_target, self.scene.table_z)
+            self._move("lower_a", X_place, c.closed_width, duration=c.lower_a_time)
             self._release("a", X_place)
         elif stage == "neutral":
             self._move("neutral", self.X_home, self.home_width, speed=c.near_speed, windows=c.to_neutral)
@@ -296,11 +315,14 @@ class GraspReturnExpert:
         return pose_to_vector(X, w)
 
 
-def run_until_segment(env, expert, seed, mode, segment):
-    """Roll the expert out until its first step of the named segment; returns the obs there."""
+def run_until_segment(env, expert, seed, mode, segment, seen: list | None = None):
+    """Roll the expert out until its first step of the named segment; returns the obs there (and
+    appends every observation up to it to `seen`, if given)."""
     obs, _ = env.reset(seed=seed, mode=mode)
     expert.reset(env.initial_condition, np.random.default_rng([seed, 1]))
     while True:
+        if seen is not None:
+            seen.append(obs)
         action = expert.act(obs)
         if expert.segment is not None and expert.segment.name == segment:
             return obs
@@ -328,3 +350,44 @@ def release_poses(jobs, task: str = "grasp-return") -> np.ndarray:
         tx, ty, tyaw = expert.center_target
         out.append([*X.translation(), yaw, tx, ty, tyaw])
     return np.array(out)
+
+
+def windows_before_carry_back(jobs, frames: int, task: str = "grasp-return") -> np.ndarray:
+    """For (seed, mode) jobs: the `frames` observations (state then proprio per frame, n x frames x 30)
+    ending at the first step of the carry back, the first action that depends on the side: what a
+    T_o = `frames` policy sees when it must choose the mat. Module-level for a process pool."""
+    import lcdp.envs
+
+    env = lcdp.envs.make(task, cameras=False)
+    expert = GraspReturnExpert(env.scene)
+    out = []
+    for seed, mode in jobs:
+        seen: list = []
+        run_until_segment(env, expert, seed, mode, "carry_b", seen)
+        out.append(np.stack([np.concatenate([o["state"], o["proprio"]]) for o in seen[-frames:]]))
+    return np.stack(out)
+
+
+class CoinFlipGraspExpert(GraspReturnExpert):
+    """The expert with its memory of the side replaced by a coin: it carries the brick back to the mat
+    a fair coin from the controller's generator chose (at the same offset from that mat's center and
+    the same yaw as where it came from), so what it returns to cannot depend on where the brick came
+    from. A side-blind scripted "policy" for closed-loop checks."""
+
+    def reset(self, ic, rng: np.random.Generator) -> None:
+        super().reset(ic, rng)
+        centers = self.scene.params["mat_centers"]
+        coin = self.scene.spec.modes[int(rng.integers(2))]
+        offset = np.asarray(ic.brick_xy) - np.asarray(centers[ic.mode])
+        self.return_target = (centers[coin][0] + offset[0], centers[coin][1] + offset[1], float(ic.brick_yaw))
+
+
+def closed_loop_records(jobs, coin: bool, task: str = "grasp-return") -> list[dict]:
+    """For (seed, mode) jobs: each episode's outcome record (with its mode) under the expert, or under
+    `CoinFlipGraspExpert` if `coin`. Module-level for a process pool."""
+    import lcdp.envs
+    from lcdp.datagen.rollout import run_episode
+
+    env = lcdp.envs.make(task, cameras=False)
+    expert = (CoinFlipGraspExpert if coin else GraspReturnExpert)(env.scene)
+    return [{**run_episode(env, expert, seed=seed, mode=mode).outcome, "mode": mode} for seed, mode in jobs]

@@ -178,7 +178,16 @@ task:
   # ---- Task constants read by envs/grasping.py (GraspScene) -----------------
   name: grasp-return
   modes: [left, right]
+  # 2: the policy ticks half a plant step after each multiple of the period
+  # (tick_offset_plant_steps below); version 1 ticked on the plant's steps.
+  scene_version: 2
   control_rate: 10.0              # Hz, policy rate
+  # Observe and command half a plant step (2.5 ms) after each tick of the
+  # control period, never on a plant step: on one, floating point decides
+  # whether the plant steps once more before the observation or before the
+  # controller takes the new action, by the tick's absolute time, and the
+  # two modes reach the re-grasp at different times (envs.scene.tick_offset).
+  tick_offset_plant_steps: 0.5
   # 60 s: the scripted expert needs 8-12.5 s (two pick-and-places, the trip
   # to neutral and the wait there); the rest is slack for policies.
   time_limit: 60.0
