@@ -71,3 +71,15 @@ def test_push_t_trials_record_their_final_coverage_and_the_summary_its_mean(tmp_
     assert summary["coverage"]["final_mean"] == pytest.approx(np.mean([r["coverage"] for r in records]), abs=1e-4)
     assert summary["coverage"]["max_mean"] == pytest.approx(np.mean([r["max_coverage"] for r in records]), abs=1e-4)
     assert "Goal coverage over 2 trials" in (out / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("kwargs, message", [({"execution_noise": -0.001}, "--execution-noise"), ({"n": 1}, "--n"),
+                                             ({"min_score": 1.5}, "--min-score")])
+def test_bench_push_t_refuses_bad_settings_before_any_work(tmp_path, kwargs, message):
+    """`lcdp bench push-t` checks its settings first: a bad one is a clear error, and no demos, training
+    or evaluation folder is written."""
+    from lcdp.eval.bench.push_t import bench_push_t
+
+    with pytest.raises(ValueError, match=message):
+        bench_push_t(tmp_path / "bench", progress=False, **kwargs)
+    assert not (tmp_path / "bench").exists()
