@@ -1,7 +1,7 @@
 # `lcdp quickstart` (the default): the paper's memory result on grasp-and-return, state observations,
 # on a CPU. 24 scripted demos; UNet + cross-attention policies (tiny preset) at T_o = 4, which cannot
 # see which mat the brick came from, and T_o = 48, the paper's longest grasp-and-return context and
-# the smallest of its contexts {4, 8, 16, 20, 24, 48} that spans the demos' side gap (34-41 frames).
+# the smallest of its contexts {4, 8, 16, 20, 24, 48} that spans the demos' side gap (34-36 frames over 200 demos of scene version 2).
 # Both train at once (one core each), then 100 trials each (50 per side, 20 s each: the demos take
 # 8-12.5 s), 25 trials at a time per worker with one batched denoiser call per tick.
 task: grasp-return

@@ -1,7 +1,7 @@
 # The paper's grasp-and-return grid on a CPU, with state observations: T_o = 4, 8, 16, 24, 48 at
 # N = 24 and N/2 = 12 scripted demos (the paper also trains T_o = 20; the split it shows falls between
 # 24 and 48, which this grid brackets), 100 trials per cell (50 per side), the quickstart's training
-# recipe (eval/experiments/quickstarts/grasp-return.yaml). The demos' side gap is 34-41 frames: T_o <= 24
+# recipe (eval/experiments/quickstarts/grasp-return.yaml). The demos' side gap is 34-36 frames (200 demos, scene version 2): T_o <= 24
 # cannot see which mat the brick came from when it must act on it, T_o = 48 can. Two cells at a time;
 # README, "Grasp-and-return on the paper's grid", has the measured table and plot.
 task: grasp-return

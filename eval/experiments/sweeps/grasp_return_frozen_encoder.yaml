@@ -13,7 +13,7 @@ data: {n: [12, 24], seed: 0, images: true, workers: 8}
 train:
   arch: [unet_xattn]
   obs: image
-  context: [48]   # the paper's longest grasp-and-return context; it spans this scene's side gap (34-41 frames)
+  context: [48]   # the paper's longest grasp-and-return context; it spans this scene's side gap (34-36 frames over 200 demos of scene version 2)
   history: [fixed]
   seeds: [0]
   policy: {preset: paper, past: full}

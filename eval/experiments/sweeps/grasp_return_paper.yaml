@@ -1,6 +1,6 @@
 # The paper's grasp-and-return grid: UNet + cross-attention from images, data N/2, N, 2N (N = 24),
 # context lengths 4..48, 100k steps, 200 trials per cell. The demos' side gap (the last frame that
-# shows which mat the brick came from -> the first action that depends on it) is 34-41 frames, so
+# shows which mat the brick came from -> the first action that depends on it) is 34-36 frames (200 demos, scene version 2), so
 # T_o <= 24 cannot see the side when it must act on it and T_o = 48 can.
 task: grasp-return
 out: runs/sweep-grasp-return-paper

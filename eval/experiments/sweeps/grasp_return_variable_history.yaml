@@ -1,5 +1,5 @@
 # Variable-history training (Algorithm 1) against its baselines on grasp-and-return at T_o = 48 (the
-# paper's longest grasp-and-return context, which spans this scene's 34-41 frame side gap), with the
+# paper's longest grasp-and-return context, which spans this scene's 34-36 frame side gap), with the
 # paper's pairings of schedule and past-action horizon:
 #   naive        fixed history, full past prediction (all T_o past actions)
 #   progressive  progressive schedule over c = 4 .. T_o, short past prediction (4 past actions)
