@@ -24,7 +24,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from lcdp.envs.monitor import episode_outcome
-from lcdp.envs.scene import rgb
+from lcdp.envs.scene import rgb, scene_tick_offset
 
 
 class InvalidActionError(ValueError):
@@ -40,7 +40,7 @@ class Env:
         self.simulator = Simulator(self.diagram)
         self.context = self.simulator.get_mutable_context()
         # the policy ticks this long after each multiple of the period (envs.scene.tick_offset)
-        self.tick_offset = float(getattr(scene, "tick_offset", 0.0))
+        self.tick_offset = scene_tick_offset(scene)
         self._action_port = self.diagram.GetInputPort("action")
         self._ports = {name: self.diagram.GetOutputPort(name) for name in ("proprio", "state")}
         if scene.cameras:

@@ -105,6 +105,11 @@ def tick_offset(plant: MultibodyPlant, task: dict) -> float:
     return plant.time_step() * float(task.get("tick_offset_plant_steps", 0.0))
 
 
+def scene_tick_offset(scene) -> float:
+    """A scene's `tick_offset` (seconds), 0 for a scene that declares none (e.g. a plugin's)."""
+    return float(getattr(scene, "tick_offset", 0.0))
+
+
 def model_body(plant: MultibodyPlant, model: str):
     """The body named like its model instance (a scenario's object models: `brick`, `block`, ...)."""
     return plant.GetBodyByName(model, plant.GetModelInstanceByName(model))

@@ -14,12 +14,9 @@ from functools import lru_cache
 from lcdp.eval.config import EXTERNAL_KINDS, PolicySpec
 
 
-def scene_tick_offset(scene) -> float:
-    """When in each period the scene's policy ticks (envs.scene.tick_offset); 0 for a scene without one."""
-    return float(getattr(scene, "tick_offset", 0.0))
-
-
 def make_policy_factory(spec: PolicySpec, task: str):
+    from lcdp.envs.scene import scene_tick_offset
+
     if spec.kind == "expert":
         from lcdp.envs import get_task
         from lcdp.eval.expert_system import ExpertPolicySystem

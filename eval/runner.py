@@ -26,7 +26,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 import lcdp.envs
 from lcdp.envs.monitor import episode_outcome
-from lcdp.envs.scene import rgb
+from lcdp.envs.scene import rgb, scene_tick_offset
 
 
 class StopEvaluation(RuntimeError):
@@ -76,7 +76,7 @@ class ClosedLoop:
         self.simulator = Simulator(self.diagram)
         self.context = self.simulator.get_mutable_context()
         # the policy ticks this long after each multiple of the period (envs.scene.tick_offset)
-        self.tick_offset = float(getattr(self.scene, "tick_offset", 0.0))
+        self.tick_offset = scene_tick_offset(self.scene)
         self._tick = 0
         self._scene_system = scene
         self._names = ["proprio", "state"]

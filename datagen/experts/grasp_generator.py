@@ -159,7 +159,7 @@ class GraspGenerator:
                                                  X_WB) >= self.preferred_clearance - 1e-9:
                 return float(depth)
         for depth in np.arange(0.0, 0.03, 0.0005):
-            if self._clearance(self._frame(X_WB, axis, theta, lateral, depth), self.size[axis], X_WB) >= self.preferred_clearance:
+            if self._clearance(self._frame(X_WB, axis, theta, lateral, depth), width, X_WB) >= self.preferred_clearance:
                 return float(depth)
         return 0.03
 
